@@ -1,0 +1,200 @@
+"""Cluttered scenes as in the paper: objects dropped one by one and settled.
+
+Distribution (paper, Sec. IV-A): 1..20 objects sampled with replacement, drop positions
+uniform in [-0.1, 0.1] x [-0.1, 0.1] x [0.5, 0.8] m, uniform random orientation, Coulomb
+friction uniform in [0, 1]; simulated until every object is at rest.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass, field
+
+import numpy as np
+import sapien
+from scipy.spatial.transform import Rotation
+
+from sim.errors import NoValidObjectsError
+from sim.objects.library import ObjectSpec
+from sim.world import BinSpec, add_bin, build_object, new_scene
+
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class ClutterConfig:
+    """How a cluttered scene is drawn and settled."""
+
+    seed: int = 0
+    num_objects: int = 10  #: objects dropped (the paper draws it from [1, 20])
+    level: str = "mix"  #: "1", "2", "3" or "mix": which library levels to draw from
+    use_bin: bool = False  #: drop into a bin instead of onto the bare ground
+    drop_low: tuple[float, float, float] = (-0.1, -0.1, 0.5)  #: m
+    drop_high: tuple[float, float, float] = (0.1, 0.1, 0.8)  #: m
+    density_range: tuple[float, float] = (150.0, 800.0)  #: kg/m^3, household goods
+    friction_range: tuple[float, float] = (0.0, 1.0)  #: Coulomb mu, as in the paper
+    timestep: float = 1.0 / 240.0  #: s; lower it only if thin objects tunnel
+    drop_interval: float = 0.3  #: s of simulation between drops; raise if objects interpenetrate
+    lin_vel_tol: float = 0.005  #: m/s below which an object counts as at rest
+    ang_vel_tol: float = 0.05  #: rad/s below which an object counts as at rest
+    max_settle_time: float = 8.0  #: s of simulation after the last drop before giving up
+    workspace_half: float = 0.5  #: m; objects beyond |x| or |y| of this are removed
+    bin: BinSpec = field(default_factory=BinSpec)
+
+
+@dataclass
+class PlacedObject:
+    """An object of a generated scene, with its settled pose."""
+
+    id: int  #: 1..N, the segmentation id
+    spec: ObjectSpec
+    mass: float  #: kg
+    density: float  #: kg/m^3
+    friction: float
+    quat_wxyz: np.ndarray
+    position: np.ndarray  #: m
+    entity: sapien.Entity | None = None
+
+    def pose_matrix(self) -> np.ndarray:
+        from sim.transforms import pose_to_matrix
+
+        return pose_to_matrix(self.quat_wxyz, self.position)
+
+
+@dataclass
+class ClutterScene:
+    """A settled scene: the live SAPIEN scene plus the record of what is in it."""
+
+    config: ClutterConfig
+    scene: sapien.Scene
+    objects: list[PlacedObject]
+    removed: list[dict]  #: objects that fell out of the workspace, with the reason
+    settle_time: float  #: s of simulated time until rest
+    at_rest: bool  #: False if max_settle_time ran out first
+
+    def by_entity_id(self) -> dict[int, int]:
+        """SAPIEN per-scene entity id -> object id (absent ids are background, 0)."""
+        return {o.entity.per_scene_id: o.id for o in self.objects}
+
+
+def _select(library: list[ObjectSpec], level: str) -> list[ObjectSpec]:
+    if level == "mix":
+        return library
+    if level not in ("1", "2", "3"):
+        raise ValueError(f"level must be 1, 2, 3 or mix, not {level!r}")
+    chosen = [s for s in library if s.level == int(level)]
+    if not chosen:
+        raise NoValidObjectsError(
+            f"the object library has no level-{level} object; try --level mix"
+        )
+    return chosen
+
+
+def _at_rest(bodies, lin_tol: float, ang_tol: float) -> bool:
+    for b in bodies:
+        if b.is_sleeping:
+            continue
+        if (
+            np.linalg.norm(b.linear_velocity) > lin_tol
+            or np.linalg.norm(b.angular_velocity) > ang_tol
+        ):
+            return False
+    return True
+
+
+def generate_clutter(library: list[ObjectSpec], config: ClutterConfig) -> ClutterScene:
+    """Drop ``config.num_objects`` objects one by one and simulate until all are at rest."""
+    if config.num_objects < 1:
+        raise ValueError("num_objects must be at least 1")
+    pool = _select(library, config.level)
+    rng = np.random.default_rng(config.seed)
+    scene = new_scene(config.timestep)
+    if config.use_bin:
+        add_bin(scene, config.bin)
+    picks = rng.integers(len(pool), size=config.num_objects)
+    lo, hi = np.array(config.drop_low), np.array(config.drop_high)
+    steps_per_drop = max(1, round(config.drop_interval / config.timestep))
+    placed: list[PlacedObject] = []
+    for i, k in enumerate(picks):
+        spec = pool[int(k)]
+        pos = rng.uniform(lo, hi)
+        quat_xyzw = Rotation.random(random_state=rng).as_quat()
+        density = (
+            float(rng.uniform(*config.density_range)) if spec.density is None else spec.density
+        )
+        friction = float(rng.uniform(*config.friction_range))
+        # keep a new object clear of everything already dropped: never spawn in contact
+        radius = 0.5 * float(np.linalg.norm(spec.mesh.extents))
+        top = max(
+            (
+                o.entity.find_component_by_type(
+                    sapien.physx.PhysxRigidDynamicComponent
+                ).get_global_aabb_fast()[1][2]
+                for o in placed
+            ),
+            default=0.0,
+        )
+        pos[2] = max(pos[2], top + radius + 0.02)
+        q_wxyz = quat_xyzw[[3, 0, 1, 2]]
+        ent = build_object(
+            scene, spec, sapien.Pose(pos, q_wxyz), density, friction, name=f"obj_{i + 1}"
+        )
+        body = ent.find_component_by_type(sapien.physx.PhysxRigidDynamicComponent)
+        placed.append(
+            PlacedObject(i + 1, spec, float(body.mass), density, friction, q_wxyz, pos, ent)
+        )
+        for _ in range(steps_per_drop):
+            scene.step()
+    bodies = [
+        o.entity.find_component_by_type(sapien.physx.PhysxRigidDynamicComponent) for o in placed
+    ]
+    settle_steps, max_steps, check_every = 0, round(config.max_settle_time / config.timestep), 12
+    at_rest = False
+    while settle_steps < max_steps:
+        for _ in range(check_every):
+            scene.step()
+        settle_steps += check_every
+        if _at_rest(bodies, config.lin_vel_tol, config.ang_vel_tol):
+            at_rest = True
+            break
+    if not at_rest:
+        log.warning(
+            "scene seed %d: not at rest after %.1f s; keeping the last state",
+            config.seed,
+            config.max_settle_time,
+        )
+    settle_time = (len(picks) * steps_per_drop + settle_steps) * config.timestep
+    kept, removed = [], []
+    half = config.workspace_half
+    if config.use_bin:
+        half_x, half_y = (
+            config.bin.inner_x / 2 + config.bin.wall,
+            config.bin.inner_y / 2 + config.bin.wall,
+        )
+    else:
+        half_x = half_y = half
+    for o in placed:
+        p = np.asarray(o.entity.pose.p, float)
+        reason = None
+        if abs(p[0]) > half_x or abs(p[1]) > half_y:
+            reason = "outside the bin" if config.use_bin else "outside the workspace"
+        elif p[2] < -0.01:
+            reason = "fell through the ground"
+        if reason:
+            removed.append(
+                {
+                    "name": o.spec.name,
+                    "source": o.spec.source,
+                    "position": p.tolist(),
+                    "reason": reason,
+                }
+            )
+            scene.remove_entity(o.entity)
+            continue
+        o.position, o.quat_wxyz = p, np.asarray(o.entity.pose.q, float)
+        kept.append(o)
+    # ids stay 1..N contiguous after removals
+    for new_id, o in enumerate(kept, start=1):
+        o.id = new_id
+        o.entity.set_name(f"obj_{new_id}")
+    return ClutterScene(config, scene, kept, removed, settle_time, at_rest)

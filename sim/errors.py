@@ -1,0 +1,30 @@
+"""Exceptions of the ``sim`` package.
+
+Every error says what was wrong and what to do about it; callers catch :class:`SimError`.
+"""
+
+from __future__ import annotations
+
+
+class SimError(Exception):
+    """Base of every error raised by ``sim``."""
+
+
+class MeshError(SimError):
+    """A mesh could not be used (unreadable, empty, non-finite, zero volume, absurd size)."""
+
+
+class NoValidObjectsError(SimError):
+    """An object source yielded nothing usable."""
+
+
+class UnitsError(SimError):
+    """Data whose scale suggests a unit other than metres."""
+
+
+class RenderDeviceError(SimError):
+    """SAPIEN found no Vulkan device."""
+
+
+class SceneDirError(SimError):
+    """A scene directory is missing, incomplete or of an unknown version."""

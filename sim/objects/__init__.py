@@ -1,0 +1,1 @@
+"""Object models: procedural, shipped with packages, or user meshes."""

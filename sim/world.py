@@ -1,0 +1,118 @@
+"""SAPIEN world: a scene with ground, lights and optional bin; objects built from specs.
+
+SAPIEN needs a Vulkan device even to build visuals; :func:`new_scene` turns SAPIEN's
+"failed to find a rendering device" into an error that says how to install one.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import sapien
+import sapien.physx as physx
+import sapien.render as srender
+
+from sim.errors import RenderDeviceError
+from sim.objects.collision import convex_parts
+from sim.objects.library import ObjectSpec
+
+
+@dataclass(frozen=True)
+class BinSpec:
+    """A rectangular open bin standing on the ground, centred at the origin."""
+
+    inner_x: float = 0.40  #: inner width along x (m)
+    inner_y: float = 0.40  #: inner width along y (m)
+    height: float = 0.12  #: wall height (m)
+    wall: float = 0.01  #: wall and floor thickness (m)
+
+
+def new_scene(timestep: float = 1.0 / 240.0, ground_friction: float = 0.5) -> sapien.Scene:
+    """A physics + render scene with a ground plane at z = 0 and simple lighting."""
+    try:
+        scene = sapien.Scene()
+    except RuntimeError as e:
+        if "rendering device" in str(e) or "Vulkan" in str(e):
+            raise RenderDeviceError(
+                "SAPIEN found no Vulkan device. On Debian 12 install the Mesa driver from "
+                "bookworm-backports (scripts/setup.sh does this as root): "
+                "apt-get install -t bookworm-backports mesa-vulkan-drivers"
+            ) from e
+        raise
+    scene.set_timestep(timestep)
+    mat = physx.PhysxMaterial(ground_friction, ground_friction, 0.0)
+    scene.add_ground(
+        0.0, material=mat, render_material=srender.RenderMaterial(base_color=[0.55, 0.55, 0.5, 1])
+    )
+    scene.set_ambient_light([0.35, 0.35, 0.35])
+    scene.add_directional_light([0.3, 0.2, -1.0], [0.9, 0.9, 0.85], shadow=False)
+    scene.add_point_light([0.0, 0.0, 1.6], [0.6, 0.6, 0.6], shadow=False)
+    return scene
+
+
+def add_bin(scene: sapien.Scene, spec: BinSpec, friction: float = 0.5) -> sapien.Entity:
+    """Static bin: floor plus four walls (segmentation id 0, like the ground)."""
+    b = scene.create_actor_builder()
+    mat = physx.PhysxMaterial(friction, friction, 0.0)
+    rmat = srender.RenderMaterial(base_color=[0.25, 0.3, 0.35, 1])
+    hx, hy, h, w = spec.inner_x / 2, spec.inner_y / 2, spec.height, spec.wall
+    boxes = [
+        ([0, 0, w / 2], [hx + w, hy + w, w / 2]),
+        ([hx + w / 2, 0, h / 2], [w / 2, hy + w, h / 2]),
+        ([-hx - w / 2, 0, h / 2], [w / 2, hy + w, h / 2]),
+        ([0, hy + w / 2, h / 2], [hx, w / 2, h / 2]),
+        ([0, -hy - w / 2, h / 2], [hx, w / 2, h / 2]),
+    ]
+    for p, half in boxes:
+        b.add_box_collision(sapien.Pose(p), half, material=mat)
+        b.add_box_visual(sapien.Pose(p), half, material=rmat)
+    b.set_name("bin")
+    return b.build_static(name="bin")
+
+
+def render_mesh_arrays(spec: ObjectSpec):
+    """Flat-shaded triangle arrays: vertices unmerged so that rendered normals are the true
+    face normals of the mesh (smoothed vertex normals would bend them at every edge)."""
+    m = spec.mesh
+    v = np.asarray(m.vertices[m.faces.reshape(-1)], np.float32)
+    f = np.arange(len(v), dtype=np.uint32).reshape(-1, 3)
+    n = np.repeat(np.asarray(m.face_normals, np.float32), 3, axis=0)
+    return v, f, n
+
+
+def build_object(
+    scene: sapien.Scene,
+    spec: ObjectSpec,
+    pose: sapien.Pose,
+    density: float,
+    friction: float,
+    name: str,
+) -> sapien.Entity:
+    """A dynamic rigid body with CoACD collision parts, whose mass is ``density`` times the
+    mesh's true volume (the hulls overshoot concave surfaces, so PhysX's own mass from the
+    parts is rescaled, inertia with it)."""
+    parts = convex_parts(spec.mesh, spec.key)
+    mat = physx.PhysxMaterial(friction, friction, 0.0)
+    body = physx.PhysxRigidDynamicComponent()
+    one = np.ones(3, np.float32)
+    for verts in parts:
+        shape = physx.PhysxCollisionShapeConvexMesh(vertices=verts, scale=one, material=mat)
+        shape.set_density(density)
+        body.attach(shape)
+    v, f, n = render_mesh_arrays(spec)
+    visual = srender.RenderBodyComponent()
+    rmat = srender.RenderMaterial(base_color=list(spec.rgba), roughness=0.7)
+    visual.attach(srender.RenderShapeTriangleMesh(v, f, n, np.zeros((len(v), 2), np.float32), rmat))
+    ent = sapien.Entity()
+    ent.set_name(name)
+    ent.add_component(body)
+    ent.add_component(visual)
+    ent.set_pose(pose)
+    scene.add_entity(ent)
+    target, auto = density * spec.volume, float(body.mass)
+    if auto > 0:
+        inertia = np.asarray(body.inertia, np.float32) * (target / auto)
+        body.set_mass(target)
+        body.set_inertia(inertia)
+    return ent

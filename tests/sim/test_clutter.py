@@ -1,0 +1,61 @@
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import sapien
+
+from sim.clutter import ClutterConfig, generate_clutter
+from sim.objects.library import procedural_library
+from sim.transforms import transform_points
+
+
+@pytest.fixture(scope="module")
+def library():
+    return procedural_library(seed=0, per_category=2)
+
+
+def _poses(cs):
+    return np.array([np.r_[o.quat_wxyz, o.position] for o in cs.objects])
+
+
+def test_same_seed_same_poses_and_other_seed_differs(library):
+    cfg = ClutterConfig(seed=11, num_objects=6, level="mix")
+    a, b = generate_clutter(library, cfg), generate_clutter(library, cfg)
+    assert [o.spec.key for o in a.objects] == [o.spec.key for o in b.objects]
+    np.testing.assert_allclose(_poses(a), _poses(b), atol=1e-6)
+    c = generate_clutter(library, ClutterConfig(seed=12, num_objects=6, level="mix"))
+    assert _poses(c).shape != _poses(a).shape or not np.allclose(_poses(c), _poses(a), atol=1e-3)
+
+
+@pytest.mark.parametrize("use_bin", [False, True])
+def test_objects_at_rest_inside_workspace_and_above_ground(library, use_bin):
+    cfg = ClutterConfig(seed=5, num_objects=8, level="1", use_bin=use_bin)
+    cs = generate_clutter(library, cfg)
+    assert cs.at_rest
+    assert len(cs.objects) + len(cs.removed) == 8
+    assert [o.id for o in cs.objects] == list(range(1, len(cs.objects) + 1))
+    for o in cs.objects:
+        body = o.entity.find_component_by_type(sapien.physx.PhysxRigidDynamicComponent)
+        assert np.linalg.norm(body.linear_velocity) < 0.02
+        assert o.spec.level == 1
+        verts = transform_points(o.pose_matrix(), o.spec.mesh.vertices)
+        assert verts[:, 2].min() > -0.004  # resting on the ground, not sunk into it
+        if use_bin:
+            half = cfg.bin.inner_x / 2 + 1e-3
+            assert np.all(np.abs(o.position[:2]) < half)
+        else:
+            assert np.all(np.abs(o.position[:2]) <= cfg.workspace_half)
+    for r in cs.removed:
+        assert r["reason"]
+
+
+def test_mass_follows_density_times_volume(library):
+    cs = generate_clutter(library, ClutterConfig(seed=2, num_objects=4, level="mix"))
+    for o in cs.objects:
+        assert o.mass == pytest.approx(o.density * o.spec.volume, rel=0.02)
+        assert 0.0 <= o.friction <= 1.0
+
+
+def test_bad_level_is_refused(library):
+    with pytest.raises(ValueError, match="level must be"):
+        generate_clutter(library, ClutterConfig(level="4"))
