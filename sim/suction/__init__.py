@@ -1,0 +1,1 @@
+"""Suction physics: cup model, candidate sampling, collision, seal and dynamics checks."""

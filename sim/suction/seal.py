@@ -1,0 +1,154 @@
+"""Seal models, side by side.
+
+Sim-Suction (paper, Sec. IV-C): ``rings`` concentric rings of ``vertices`` vertices in the
+plane orthogonal to the approach, ``standoff`` behind the contact point; one ray per vertex
+along the approach onto the exact meshes. The seal fails if a ray misses, if a ray hits
+anything but the target, or if an edge between consecutive hits of a ring changes length by
+more than the threshold relative to the ring's undeformed edge 2 r_k sin(pi / vertices).
+
+DexNet 3.0 (Mahler et al., 2018): a right pyramid whose base is a regular octagon of the cup
+radius and whose apex sits ``dexnet_cone_height`` behind the contact ring; perimeter
+(v_i v_i+1), flexion (v_i v_i+2) and cone (v_i apex) springs must each strain <= the
+threshold, and the cone faces must not cut the target. It sees only the target object and,
+by default, only its perimeter vertices (as the Sim-Suction paper characterises it);
+``check_interior=True`` adds Dex-Net's "no hole inside the contact ring" condition.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from sim.grasp import Grasps
+from sim.suction.cup import CupSpec
+from sim.suction.geometry import SceneGeometry
+
+# failure reasons (int8 codes stored with every candidate)
+OK, MISS, OTHER_OBJECT, DEFORMED, CONE_COLLISION, HOLE = 0, 1, 2, 3, 4, 5
+REASONS = {OK: "ok", MISS: "ray missed", OTHER_OBJECT: "hit another object", DEFORMED: "deformation over threshold", CONE_COLLISION: "cone face collides", HOLE: "hole inside the ring"}
+
+
+@dataclass
+class SealResult:
+    ok: np.ndarray  #: bool (M,)
+    reason: np.ndarray  #: int8 (M,), one of the codes above
+    max_strain: np.ndarray  #: float32 (M,), the largest relative edge / spring change
+
+
+def ring_offsets(cup: CupSpec) -> tuple[np.ndarray, np.ndarray]:
+    """(rings*vertices, 2) in-plane offsets (major, minor) in m, and each vertex's ring radius."""
+    radii = cup.radius * np.arange(1, cup.rings + 1) / cup.rings
+    phi = 2 * np.pi * np.arange(cup.vertices) / cup.vertices
+    r = np.repeat(radii, cup.vertices)
+    ph = np.tile(phi, cup.rings)
+    return np.stack([r * np.cos(ph), r * np.sin(ph)], axis=1), r
+
+
+def _ring_points(grasps: Grasps, offsets: np.ndarray, back: float) -> np.ndarray:
+    """(M, V, 3) points at in-plane ``offsets``, ``back`` m behind each contact point."""
+    a, maj, mnr = grasps.rotation[:, :, 0], grasps.rotation[:, :, 1], grasps.rotation[:, :, 2]
+    centre = grasps.position - back * a
+    return centre[:, None, :] + offsets[None, :, 0, None] * maj[:, None, :] + offsets[None, :, 1, None] * mnr[:, None, :]
+
+
+def simsuction_seal(geom: SceneGeometry, grasps: Grasps, cup: CupSpec) -> SealResult:
+    """The 960-ray Sim-Suction seal model; all rays of all candidates in one cast."""
+    m = len(grasps)
+    if m == 0:
+        return SealResult(np.zeros(0, bool), np.zeros(0, np.int8), np.zeros(0, np.float32))
+    offsets, _ = ring_offsets(cup)
+    origins = _ring_points(grasps, offsets, cup.standoff)
+    dirs = np.broadcast_to(grasps.approach[:, None, :], origins.shape)
+    hits = geom.cast(origins, dirs)
+    nv = cup.vertices
+    t = hits.t.reshape(m, cup.rings, nv)
+    ids = hits.ids.reshape(m, cup.rings, nv)
+    miss = ~np.isfinite(t) | (t > cup.standoff + cup.radius * 2)
+    other = (ids != grasps.object_id[:, None, None]) & ~miss
+    pts = origins.reshape(m, cup.rings, nv, 3) + np.where(miss, 0.0, t)[..., None] * dirs.reshape(m, cup.rings, nv, 3)
+    edges = np.linalg.norm(np.roll(pts, -1, axis=2) - pts, axis=3)
+    radii = cup.radius * np.arange(1, cup.rings + 1) / cup.rings
+    l0 = 2 * radii * np.sin(np.pi / nv)
+    strain = np.abs(edges - l0[None, :, None]) / l0[None, :, None]
+    strain = np.where(miss | np.roll(miss, -1, axis=2), np.inf, strain)
+    max_strain = strain.reshape(m, -1).max(axis=1)
+    reason = np.full(m, OK, np.int8)
+    reason[max_strain > cup.deformation_threshold] = DEFORMED
+    reason[other.reshape(m, -1).any(axis=1)] = OTHER_OBJECT
+    reason[miss.reshape(m, -1).any(axis=1)] = MISS
+    return SealResult(reason == OK, reason, np.minimum(max_strain, 1e3).astype(np.float32))
+
+
+def dexnet_seal(geom: SceneGeometry, grasps: Grasps, cup: CupSpec, check_interior: bool = False, n: int = 8) -> SealResult:
+    """The DexNet 3.0 spring-pyramid seal model, evaluated on the target object only."""
+    m = len(grasps)
+    if m == 0:
+        return SealResult(np.zeros(0, bool), np.zeros(0, np.int8), np.zeros(0, np.float32))
+    phi = 2 * np.pi * np.arange(n) / n
+    offs = cup.radius * np.stack([np.cos(phi), np.sin(phi)], axis=1)
+    back = cup.standoff
+    origins = _ring_points(grasps, offs, back)
+    a = grasps.approach
+    dirs = np.broadcast_to(a[:, None, :], origins.shape)
+    t, hit_ok = _cast_target_only(geom, origins, dirs, grasps.object_id, back + 2 * cup.radius)
+    v = origins + np.where(hit_ok, t, 0.0)[..., None] * dirs  # contact ring vertices
+    s = np.where(hit_ok, t - back, 0.0)  # axial depth of each vertex below the contact plane
+    # apex on the axis, so that the mean axial apex-to-rim distance is the cone height
+    apex = grasps.position + (s.mean(axis=1) - cup.dexnet_cone_height)[:, None] * a
+    per = np.linalg.norm(np.roll(v, -1, axis=1) - v, axis=2)
+    flex = np.linalg.norm(np.roll(v, -2, axis=1) - v, axis=2)
+    cone = np.linalg.norm(v - apex[:, None, :], axis=2)
+    l_per, l_flex = 2 * cup.radius * np.sin(np.pi / n), 2 * cup.radius * np.sin(2 * np.pi / n)
+    l_cone = np.hypot(cup.radius, cup.dexnet_cone_height)
+    strain = np.concatenate([np.abs(per - l_per) / l_per, np.abs(flex - l_flex) / l_flex, np.abs(cone - l_cone) / l_cone], axis=1)
+    missing = ~hit_ok.all(axis=1)
+    max_strain = np.where(missing, np.inf, strain.max(axis=1))
+    # cone faces: segments from the apex to points along each perimeter edge must not cut the target
+    fr = np.linspace(0.0, 1.0, 5)[:-1]
+    edge_pts = v[:, :, None, :] + fr[None, None, :, None] * (np.roll(v, -1, axis=1) - v)[:, :, None, :]
+    edge_pts = edge_pts.reshape(m, -1, 3)
+    seg = edge_pts - apex[:, None, :]
+    seg_len = np.linalg.norm(seg, axis=2)
+    seg_dir = seg / np.maximum(seg_len, 1e-12)[..., None]
+    tc, hc = _cast_target_only(geom, np.broadcast_to(apex[:, None, :], seg.shape), seg_dir, grasps.object_id, None)
+    cone_hit = (hc & (tc < seg_len * 0.97 - 1e-4)).any(axis=1)
+    reason = np.full(m, OK, np.int8)
+    reason[max_strain > cup.deformation_threshold] = DEFORMED
+    reason[cone_hit & ~missing] = CONE_COLLISION
+    if check_interior:
+        offsets, _ = ring_offsets(CupSpec(**{**cup.to_dict(), "rings": 4, "vertices": 16}))
+        inner = offsets[np.linalg.norm(offsets, axis=1) < cup.radius * 0.999]
+        o2 = _ring_points(grasps, inner, back)
+        t2, ok2 = _cast_target_only(geom, o2, np.broadcast_to(a[:, None, :], o2.shape), grasps.object_id, back + 2 * cup.radius)
+        reason[~ok2.all(axis=1) & (reason == OK)] = HOLE
+    reason[missing] = MISS
+    return SealResult(reason == OK, reason, np.minimum(max_strain, 1e3).astype(np.float32))
+
+
+def _cast_target_only(geom, origins, dirs, target, max_t):
+    """First hit on the target object alone (DexNet sees a singulated object): rays that hit
+    something else first are continued past it."""
+    shape = origins.shape[:-1]
+    o = np.array(origins, dtype=np.float64).reshape(-1, 3)
+    d = np.array(dirs, dtype=np.float64).reshape(-1, 3)
+    tgt = np.broadcast_to(np.asarray(target)[:, None], shape).reshape(-1)
+    total = np.zeros(len(o))
+    t_out = np.full(len(o), np.inf)
+    active = np.ones(len(o), bool)
+    for _ in range(6):  # at most a few other surfaces in the way
+        idx = np.nonzero(active)[0]
+        if len(idx) == 0:
+            break
+        h = geom.cast(o[idx], d[idx])
+        finite = np.isfinite(h.t)
+        on_target = finite & (h.ids == tgt[idx])
+        t_out[idx[on_target]] = total[idx[on_target]] + h.t[on_target]
+        cont = finite & ~on_target
+        step = h.t[cont].astype(np.float64) + 1e-5
+        o[idx[cont]] += step[:, None] * d[idx[cont]]
+        total[idx[cont]] += step
+        active[:] = False
+        active[idx[cont]] = True
+    ok = np.isfinite(t_out) if max_t is None else (t_out <= max_t)
+    return t_out.reshape(shape), ok.reshape(shape)

@@ -1,0 +1,105 @@
+"""Seal and collision checks on hand-made geometry whose answer is known."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import trimesh
+
+from sim.grasp import Grasps, frame_from_approach
+from sim.suction import seal
+from sim.suction.collision_check import q_collision
+from sim.suction.cup import load_cup
+from sim.suction.geometry import SceneGeometry
+
+CUP = load_cup("bellows_15mm")
+
+
+def box(ext, centre):
+    b = trimesh.creation.box(extents=ext)
+    b.apply_translation(centre)
+    return b
+
+
+def top_grasp(x, y, z, oid=1):
+    return Grasps([oid], [[x, y, z]], frame_from_approach(np.array([[0.0, 0.0, -1.0]])))
+
+
+def both(geom, g, **kw):
+    return seal.simsuction_seal(geom, g, CUP), seal.dexnet_seal(geom, g, CUP, **kw)
+
+
+def test_flat_box_top_passes_both_models():
+    geom = SceneGeometry({1: box([0.1, 0.1, 0.05], [0, 0, 0.025])})
+    ss, dn = both(geom, top_grasp(0, 0, 0.05))
+    assert ss.ok[0] and dn.ok[0]
+    assert ss.max_strain[0] < 1e-3
+
+
+def test_groove_between_dexnet_vertices_fools_dexnet_only():
+    block = box([0.1, 0.1, 0.05], [0, 0, 0.025])
+    groove = box([0.1, 0.003, 0.005], [0, 0, 0.05])
+    groove.apply_transform(trimesh.transformations.rotation_matrix(np.pi / 8, [0, 0, 1]))  # 22.5 deg: between vertices
+    grooved = trimesh.boolean.difference([block, groove], engine="manifold")
+    geom = SceneGeometry({1: grooved})
+    ss, dn = both(geom, top_grasp(0, 0, 0.05))
+    assert not ss.ok[0] and ss.reason[0] == seal.DEFORMED
+    assert dn.ok[0]  # the paper's Fig. 6a false positive
+
+
+def test_hole_under_the_cup_fails_simsuction_and_dexnet_interior_option():
+    block = box([0.1, 0.1, 0.05], [0, 0, 0.025])
+    hole = trimesh.creation.cylinder(radius=0.004, height=0.2)
+    geom = SceneGeometry({1: trimesh.boolean.difference([block, hole], engine="manifold")})
+    g = top_grasp(0, 0, 0.05)
+    ss, dn = both(geom, g)
+    assert not ss.ok[0] and ss.reason[0] in (seal.MISS, seal.OTHER_OBJECT, seal.DEFORMED)
+    assert dn.ok[0]  # only the perimeter is seen by default
+    assert not seal.dexnet_seal(geom, g, CUP, check_interior=True).ok[0]
+
+
+def test_cup_straddling_two_touching_boxes_fails_simsuction():
+    geom = SceneGeometry({1: box([0.06, 0.1, 0.05], [-0.03, 0, 0.025]), 2: box([0.06, 0.1, 0.05], [0.03, 0, 0.025])})
+    ss = seal.simsuction_seal(geom, top_grasp(-0.005, 0, 0.05), CUP)
+    assert not ss.ok[0] and ss.reason[0] == seal.OTHER_OBJECT
+
+
+def test_edge_candidate_fails():
+    geom = SceneGeometry({1: box([0.1, 0.1, 0.05], [0, 0, 0.025])})
+    ss, dn = both(geom, top_grasp(0.045, 0, 0.05))
+    assert not ss.ok[0]
+    assert not dn.ok[0]
+
+
+def test_tilted_plane_strain_follows_the_cosine():
+    geom = SceneGeometry({1: box([0.1, 0.1, 0.05], [0, 0, 0.025])})
+    for deg, expect in ((10, True), (35, False)):
+        a = np.array([[np.sin(np.radians(deg)), 0.0, -np.cos(np.radians(deg))]])
+        g = Grasps([1], [[0, 0, 0.05]], frame_from_approach(a))
+        r = seal.simsuction_seal(geom, g, CUP)
+        assert r.ok[0] == expect
+        assert r.max_strain[0] == pytest.approx(1 / np.cos(np.radians(deg)) - 1, rel=0.05)
+
+
+def test_batched_result_matches_single_candidates():
+    geom = SceneGeometry({1: box([0.1, 0.1, 0.05], [0, 0, 0.025])})
+    xs = np.linspace(-0.049, 0.049, 9)
+    g = Grasps(np.ones(9), np.stack([xs, np.zeros(9), np.full(9, 0.05)], 1), frame_from_approach(np.tile([[0.0, 0, -1]], (9, 1))))
+    batch = seal.simsuction_seal(geom, g, CUP).ok
+    single = [seal.simsuction_seal(geom, g.subset([i]), CUP).ok[0] for i in range(9)]
+    assert list(batch) == single
+    assert batch[4] and not batch[0] and not batch[-1]
+
+
+def test_tool_intersecting_a_neighbour_fails_collision():
+    low = box([0.1, 0.1, 0.03], [0, 0, 0.015])
+    geom_free = SceneGeometry({1: low})
+    tower = box([0.04, 0.04, 0.2], [0.0, 0.0, 0.15])  # stands above the grasp point, not touching
+    geom_blocked = SceneGeometry({1: low, 2: tower})
+    g = top_grasp(0, 0, 0.03)
+    assert q_collision(geom_free, g, CUP)[0]
+    assert not q_collision(geom_blocked, g, CUP)[0]
+    side = box([0.04, 0.04, 0.2], [0.035, 0, 0.131])  # swallows part of the tool outline whole
+    assert not q_collision(SceneGeometry({1: low, 2: side}), g, CUP)[0]
+    far = box([0.04, 0.04, 0.2], [0.2, 0, 0.13])
+    assert q_collision(SceneGeometry({1: low, 2: far}), g, CUP)[0]
