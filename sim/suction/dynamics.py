@@ -1,0 +1,152 @@
+"""Q_dynamics: lift each candidate's object with a D6 suction joint in SAPIEN.
+
+A kinematic cup (no collision shapes: Q_collision already cleared the tool) is placed at the
+contact; if the seal model passed, a D6 drive joins cup and object at the contact frame:
+linear drives with the cup's stiffness and damping whose force is capped at the cup's
+force limit, a slerp drive capped at the torque limit, and a swing cone of the bend angle.
+The cup then lifts straight up with a trapezoidal velocity profile and holds.
+
+PhysX D6 drives take ``force_limit`` as an impulse per step, so F newtons are passed as
+F * timestep. PhysX has no break force for drives: a capped drive simply stretches, so the
+seal is declared broken when the joint stretches beyond what the capped force allows
+(``break_stretch`` times force_limit / stiffness) or bends past the bend angle; then the
+drive is removed and the object falls.
+
+Every trial starts from the same settled state (``PhysxSystem.pack`` / ``unpack``).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import sapien
+
+from sim.grasp import Grasps
+from sim.suction.cup import CupSpec
+from sim.transforms import matrix_to_quat_wxyz
+
+OK, BROKE_FORCE, BROKE_BEND, NOT_LIFTED = 0, 1, 2, 3
+REASONS = {OK: "ok", BROKE_FORCE: "seal broke (force)", BROKE_BEND: "seal broke (bend/torque)", NOT_LIFTED: "object did not rise"}
+
+
+@dataclass(frozen=True)
+class LiftConfig:
+    """The lift of the dynamics check."""
+
+    height: float = 0.10  #: m (the paper's code: 10 cm)
+    accel: float = 2.0  #: m/s^2, a brisk arm
+    speed: float = 0.25  #: m/s, top lift speed
+    hold: float = 0.3  #: s held at the top
+    break_stretch: float = 1.5  #: joint stretch, in units of force_limit / stiffness, that breaks the seal
+    bend_margin: float = 0.05  #: rad beyond the bend angle that breaks the seal
+    rise_fraction: float = 0.8  #: the object must rise by this fraction of the lift
+
+
+def lift_profile(cfg: LiftConfig, dt: float) -> np.ndarray:
+    """Cup heights (m, relative) per step: trapezoidal velocity up to ``height``, then hold."""
+    t_acc = cfg.speed / cfg.accel
+    d_acc = 0.5 * cfg.accel * t_acc**2
+    if 2 * d_acc > cfg.height:  # triangular profile
+        t_acc = np.sqrt(cfg.height / cfg.accel)
+        d_acc, v_top, t_cruise = cfg.height / 2, cfg.accel * t_acc, 0.0
+    else:
+        v_top, t_cruise = cfg.speed, (cfg.height - 2 * d_acc) / cfg.speed
+    total = 2 * t_acc + t_cruise
+    t = np.arange(1, int(np.ceil((total + cfg.hold) / dt)) + 1) * dt
+
+    def z(tt):
+        if tt < t_acc:
+            return 0.5 * cfg.accel * tt**2
+        if tt < t_acc + t_cruise:
+            return d_acc + v_top * (tt - t_acc)
+        if tt < total:
+            r = total - tt
+            return cfg.height - 0.5 * cfg.accel * r**2
+        return cfg.height
+
+    return np.array([z(tt) for tt in t])
+
+
+@dataclass
+class DynamicsResult:
+    ok: np.ndarray  #: bool (M,)
+    reason: np.ndarray  #: int8 (M,)
+    rise: np.ndarray  #: float32 (M,), how far the object's attachment point rose (m)
+
+
+class DynamicsTester:
+    """Runs lift trials in a settled SAPIEN scene. ``bodies`` maps object id -> entity."""
+
+    def __init__(self, scene: sapien.Scene, bodies: dict[int, sapien.Entity], cup: CupSpec, lift: LiftConfig = LiftConfig()):
+        self.scene, self.bodies, self.cup, self.lift = scene, bodies, cup, lift
+        self.dt = scene.get_timestep()
+        self.profile = lift_profile(lift, self.dt)
+        self.state = scene.physx_system.pack()
+        ent = sapien.Entity()
+        ent.set_name("suction_cup")
+        self._cup_body = sapien.physx.PhysxRigidDynamicComponent()
+        self._cup_body.set_kinematic(True)
+        ent.add_component(self._cup_body)
+        ent.set_pose(sapien.Pose([0, 0, -10]))
+        scene.add_entity(ent)
+        self._cup = ent
+        self.state = scene.physx_system.pack()
+
+    def trial(self, object_id: int, position: np.ndarray, rotation: np.ndarray) -> tuple[bool, int, float]:
+        """One lift of object ``object_id`` from contact ``position`` with frame ``rotation``."""
+        sys_ = self.scene.physx_system
+        sys_.unpack(self.state)
+        cup, lim = self.cup, self.lift
+        # the cup frame: x along the approach, as SAPIEN's suction convention in the paper
+        q = matrix_to_quat_wxyz(rotation)
+        contact = sapien.Pose(np.asarray(position, float), q)
+        self._cup.set_pose(contact)
+        self._cup_body.set_kinematic_target(contact)
+        obj = self.bodies[object_id]
+        body = obj.find_component_by_type(sapien.physx.PhysxRigidDynamicComponent)
+        body.wake_up()
+        in_obj = obj.pose.inv() * contact
+        drive = self.scene.create_drive(self._cup, sapien.Pose(), obj, in_obj)
+        f_imp, t_imp = cup.force_limit * self.dt, cup.torque_limit * self.dt
+        for setter in (drive.set_drive_property_x, drive.set_drive_property_y, drive.set_drive_property_z):
+            setter(cup.stiffness, cup.damping, f_imp)
+        k_rot = cup.torque_limit / max(cup.bend_angle, 1e-3)
+        drive.set_drive_property_slerp(k_rot, k_rot * 0.05, t_imp)
+        drive.set_limit_cone(cup.bend_angle, cup.bend_angle)
+        max_stretch = lim.break_stretch * cup.force_limit / cup.stiffness
+        start = (obj.pose * in_obj).p.copy()
+        reason = OK
+        broken = False
+        for dz in self.profile:
+            target = sapien.Pose(contact.p + np.array([0, 0, dz]), q)
+            self._cup_body.set_kinematic_target(target)
+            self.scene.step()
+            if broken:
+                continue
+            attach = obj.pose * in_obj
+            stretch = float(np.linalg.norm(attach.p - self._cup.pose.p))
+            rel = self._cup.pose.inv() * attach
+            angle = 2 * np.arccos(np.clip(abs(rel.q[0]), 0, 1))
+            if stretch > max_stretch or angle > cup.bend_angle + lim.bend_margin:
+                reason = BROKE_FORCE if stretch > max_stretch else BROKE_BEND
+                obj.remove_component(drive)
+                broken = True
+                break
+        rise = float((obj.pose * in_obj).p[2] - start[2])
+        if not broken:
+            obj.remove_component(drive)
+            if rise < lim.rise_fraction * lim.height:
+                reason = NOT_LIFTED
+        return reason == OK, reason, rise
+
+    def run(self, grasps: Grasps, mask: np.ndarray | None = None) -> DynamicsResult:
+        """Trials for the candidates where ``mask`` is True; the others get reason -1."""
+        m = len(grasps)
+        ok = np.zeros(m, bool)
+        reason = np.full(m, -1, np.int8)
+        rise = np.full(m, np.nan, np.float32)
+        for i in np.nonzero(np.ones(m, bool) if mask is None else mask)[0]:
+            ok[i], reason[i], rise[i] = self.trial(int(grasps.object_id[i]), grasps.position[i], grasps.rotation[i])
+        self.scene.physx_system.unpack(self.state)
+        return DynamicsResult(ok, reason, rise)
