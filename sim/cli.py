@@ -23,6 +23,7 @@ def _setup_logging(verbose: bool) -> None:
         format="%(levelname)s %(message)s",
     )
     warnings.filterwarnings("ignore", category=UserWarning, module="sapien")
+    logging.getLogger("matplotlib").setLevel(logging.WARNING)
 
 
 def _fail(e: Exception) -> None:
@@ -156,6 +157,90 @@ def show(
         typer.echo(f"pictures in {Path(paths[0]).parent}:")
         for p in paths:
             typer.echo(f"  {p}")
+
+
+def _parse_range(text: str) -> tuple[int, int]:
+    a, _, b = text.partition("-")
+    lo, hi = int(a), int(b or a)
+    if not 1 <= lo <= hi:
+        raise ValueError(f"--num-objects {text!r}: give N or A-B with 1 <= A <= B")
+    return lo, hi
+
+
+@app.command()
+def dataset(
+    scenes: int = typer.Option(10, help="Scenes to generate (seeds SEED0 .. SEED0+SCENES-1)."),
+    out: Path = typer.Option(Path("runs/dataset"), help="Dataset folder (local path)."),
+    workers: int = typer.Option(1, help="Worker processes (or Ray CPUs with --ray local)."),
+    ray: str = typer.Option(
+        "", "--ray", help="Run on Ray: 'auto' (existing cluster), 'local', or an ADDRESS."
+    ),
+    cup: str = typer.Option(
+        "bellows_15mm", help="Cup preset (bellows_15mm, bellows_25mm) or a YAML file."
+    ),
+    objects: str = typer.Option("procedural", help="procedural | pybullet | a folder of meshes."),
+    num_objects: str = typer.Option(
+        "1-20", help="Objects per scene: N or A-B drawn uniformly (paper: 1-20)."
+    ),
+    level: str = typer.Option("mix", help="1, 2, 3 or mix."),
+    use_bin: bool = typer.Option(False, "--bin/--no-bin"),
+    views: int = typer.Option(32, help="Views fused per scene."),
+    save_views: int = typer.Option(4, help="Views kept on disk per scene."),
+    per_object: int = typer.Option(32, help="FPS candidates per object."),
+    seed0: int = typer.Option(0, help="First scene seed."),
+    as_json: bool = typer.Option(False, "--json"),
+) -> None:
+    """Generate and annotate scenes end to end (resumable: finished scenes are skipped)."""
+    _setup_logging(False)
+    from sim.annotate import AnnotateConfig
+    from sim.dataset import DatasetConfig, generate_dataset
+    from sim.suction.cup import load_cup
+
+    try:
+        load_cup(cup)  # fail before any work on a bad cup
+        cfg = DatasetConfig(
+            scenes=scenes,
+            seed0=seed0,
+            num_objects=_parse_range(num_objects),
+            level=level,
+            use_bin=use_bin,
+            objects=objects,
+            views=views,
+            save_views=save_views,
+            cup=cup,
+            annotate=AnnotateConfig(per_object=per_object),
+        )
+        res = generate_dataset(cfg, out, workers=workers, ray_address=ray or None)
+    except (SimError, ValueError, RuntimeError) as e:
+        _fail(e)
+    if as_json:
+        print(json.dumps(res))
+    else:
+        typer.echo(
+            f"{res['generated']} scenes generated, {res['skipped']} already done, {len(res['failed'])} failed, in {res['out']} ({res['seconds']:.0f} s)"
+        )
+    if res["failed"]:
+        raise typer.Exit(1)
+
+
+@app.command()
+def stats(
+    data: Path = typer.Argument(..., help="A dataset folder made by `sim dataset`."),
+    as_json: bool = typer.Option(False, "--json"),
+) -> None:
+    """Pass rates per check, per level and per mass bin, and the paper's Fig. 3 (f), (g) plots."""
+    _setup_logging(False)
+    from sim.stats import dataset_stats, format_stats
+
+    try:
+        s = dataset_stats(data)
+    except SimError as e:
+        _fail(e)
+    if as_json:
+        print(json.dumps(s))
+    else:
+        typer.echo(format_stats(s))
+        typer.echo("plots: " + ", ".join(s.get("plots", [])))
 
 
 def main() -> None:

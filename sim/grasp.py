@@ -41,7 +41,12 @@ class Grasps:
     def concat(cls, parts: list[Grasps]) -> Grasps:
         if not parts:
             return cls(np.zeros(0), np.zeros((0, 3)), np.zeros((0, 3, 3)))
-        return cls(*(np.concatenate([getattr(p, f) for p in parts]) for f in ("object_id", "position", "rotation")))
+        return cls(
+            *(
+                np.concatenate([getattr(p, f) for p in parts])
+                for f in ("object_id", "position", "rotation")
+            )
+        )
 
 
 def frame_from_approach(approach: np.ndarray, major_hint: np.ndarray | None = None) -> np.ndarray:

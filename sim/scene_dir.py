@@ -139,8 +139,15 @@ def _object_record(o) -> dict:
     )
 
 
-def write_scene(gen: GeneratedScene, out_dir: str | Path) -> Path:
-    """Write ``gen`` to ``out_dir/scene_<seed>`` atomically; returns the final path."""
+def write_scene(
+    gen: GeneratedScene,
+    out_dir: str | Path,
+    annotation=None,
+    cup=None,
+    extra_meta: dict | None = None,
+) -> Path:
+    """Write ``gen`` (and its :class:`sim.annotate.Annotation`, if given) to
+    ``out_dir/scene_<seed>`` atomically; returns the final path."""
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     final = out_dir / scene_name(gen.config.clutter.seed)
@@ -170,6 +177,9 @@ def write_scene(gen: GeneratedScene, out_dir: str | Path) -> Path:
             boxes=boxes_2d(v.seg),
         )
     np.savez_compressed(tmp / "cloud.npz", **gen.cloud.to_npz_dict())
+    if annotation is not None:
+        np.savez_compressed(tmp / "grasps.npz", **annotation.arrays)
+        np.savez_compressed(tmp / "labels.npz", score=annotation.labels)
     cfg = asdict(gen.config)
     meta = dict(
         version=FORMAT_VERSION,
@@ -184,7 +194,9 @@ def write_scene(gen: GeneratedScene, out_dir: str | Path) -> Path:
         cloud_points=len(gen.cloud),
         generator=cfg,
         timings_s=gen.timings,
-        cup=None,
+        cup=None if cup is None else cup.to_dict(),
+        annotation_timings_s=None if annotation is None else annotation.timings,
+        **(extra_meta or {}),
     )
     (tmp / "scene.json").write_text(json.dumps(meta, indent=1, default=_json_default))
     if final.exists():
@@ -217,6 +229,18 @@ class SceneRecord:
                 z["K"],
                 z["cam_to_world"],
             )
+
+    def grasps(self) -> dict[str, np.ndarray]:
+        """Per-candidate arrays of grasps.npz (see docs/dataset.md)."""
+        p = self.path / "grasps.npz"
+        if not p.is_file():
+            raise SceneDirError(f"{self.path}: no grasps.npz; annotate it with `sim dataset`")
+        with np.load(p) as z:
+            return {k: z[k] for k in z.files}
+
+    def labels(self) -> np.ndarray:
+        with np.load(self.path / "labels.npz") as z:
+            return z["score"]
 
     def cloud(self) -> Cloud:
         with np.load(self.path / "cloud.npz") as z:

@@ -14,7 +14,9 @@ from sim.suction.cup import CupSpec
 from sim.suction.geometry import SceneGeometry
 
 
-def q_collision(geom: SceneGeometry, grasps: Grasps, cup: CupSpec, n_around: int = 32, clearance: float = 0.002) -> np.ndarray:
+def q_collision(
+    geom: SceneGeometry, grasps: Grasps, cup: CupSpec, n_around: int = 32, clearance: float = 0.002
+) -> np.ndarray:
     """bool (M,): True where the tool is free of collision."""
     m = len(grasps)
     if m == 0:
@@ -26,7 +28,11 @@ def q_collision(geom: SceneGeometry, grasps: Grasps, cup: CupSpec, n_around: int
 
     def at(offsets, back):
         c = grasps.position - back * a
-        return c[:, None, :] + offsets[None, :, 0, None] * maj[:, None, :] + offsets[None, :, 1, None] * mnr[:, None, :]
+        return (
+            c[:, None, :]
+            + offsets[None, :, 0, None] * maj[:, None, :]
+            + offsets[None, :, 1, None] * mnr[:, None, :]
+        )
 
     # tool: from the back of the bellows, backwards along -approach
     o_tool = at(ring, cup.height)

@@ -34,11 +34,23 @@ class CupSpec:
     dexnet_cone_height: float = 0.02  #: apex height of the DexNet 3.0 pyramid
 
     def __post_init__(self):
-        for f in ("radius", "standoff", "height", "force_limit", "stiffness", "tool_length", "tool_radius"):
+        for f in (
+            "radius",
+            "standoff",
+            "height",
+            "force_limit",
+            "stiffness",
+            "tool_length",
+            "tool_radius",
+        ):
             if not getattr(self, f) > 0:
-                raise SimError(f"cup {self.name}: {f} must be positive (SI units), got {getattr(self, f)}")
+                raise SimError(
+                    f"cup {self.name}: {f} must be positive (SI units), got {getattr(self, f)}"
+                )
         if self.radius > 0.2:
-            raise SimError(f"cup {self.name}: radius {self.radius} m is absurd; radii are in metres (0.015 = 1.5 cm)")
+            raise SimError(
+                f"cup {self.name}: radius {self.radius} m is absurd; radii are in metres (0.015 = 1.5 cm)"
+            )
         if self.rings < 1 or self.vertices < 3:
             raise SimError(f"cup {self.name}: needs at least 1 ring of 3 vertices")
 
@@ -54,11 +66,15 @@ def load_cup(name_or_path: str | Path = "bellows_15mm") -> CupSpec:
     else:
         p = Path(name_or_path)
         if not p.is_file():
-            raise SimError(f"cup {name_or_path!r}: not a preset ({', '.join(PRESETS)}) nor a YAML file")
+            raise SimError(
+                f"cup {name_or_path!r}: not a preset ({', '.join(PRESETS)}) nor a YAML file"
+            )
         text = p.read_text()
     data = yaml.safe_load(text) or {}
     known = {f.name for f in fields(CupSpec)}
     unknown = set(data) - known
     if unknown:
-        raise SimError(f"cup {name_or_path}: unknown keys {sorted(unknown)}; known: {sorted(known)}")
+        raise SimError(
+            f"cup {name_or_path}: unknown keys {sorted(unknown)}; known: {sorted(known)}"
+        )
     return CupSpec(**data)

@@ -27,7 +27,12 @@ from sim.suction.cup import CupSpec
 from sim.transforms import matrix_to_quat_wxyz
 
 OK, BROKE_FORCE, BROKE_BEND, NOT_LIFTED = 0, 1, 2, 3
-REASONS = {OK: "ok", BROKE_FORCE: "seal broke (force)", BROKE_BEND: "seal broke (bend/torque)", NOT_LIFTED: "object did not rise"}
+REASONS = {
+    OK: "ok",
+    BROKE_FORCE: "seal broke (force)",
+    BROKE_BEND: "seal broke (bend/torque)",
+    NOT_LIFTED: "object did not rise",
+}
 
 
 @dataclass(frozen=True)
@@ -38,7 +43,9 @@ class LiftConfig:
     accel: float = 2.0  #: m/s^2, a brisk arm
     speed: float = 0.25  #: m/s, top lift speed
     hold: float = 0.3  #: s held at the top
-    break_stretch: float = 1.5  #: joint stretch, in units of force_limit / stiffness, that breaks the seal
+    break_stretch: float = (
+        1.5  #: joint stretch, in units of force_limit / stiffness, that breaks the seal
+    )
     bend_margin: float = 0.05  #: rad beyond the bend angle that breaks the seal
     rise_fraction: float = 0.8  #: the object must rise by this fraction of the lift
 
@@ -78,7 +85,13 @@ class DynamicsResult:
 class DynamicsTester:
     """Runs lift trials in a settled SAPIEN scene. ``bodies`` maps object id -> entity."""
 
-    def __init__(self, scene: sapien.Scene, bodies: dict[int, sapien.Entity], cup: CupSpec, lift: LiftConfig = LiftConfig()):
+    def __init__(
+        self,
+        scene: sapien.Scene,
+        bodies: dict[int, sapien.Entity],
+        cup: CupSpec,
+        lift: LiftConfig = LiftConfig(),
+    ):
         self.scene, self.bodies, self.cup, self.lift = scene, bodies, cup, lift
         self.dt = scene.get_timestep()
         self.profile = lift_profile(lift, self.dt)
@@ -93,7 +106,9 @@ class DynamicsTester:
         self._cup = ent
         self.state = scene.physx_system.pack()
 
-    def trial(self, object_id: int, position: np.ndarray, rotation: np.ndarray) -> tuple[bool, int, float]:
+    def trial(
+        self, object_id: int, position: np.ndarray, rotation: np.ndarray
+    ) -> tuple[bool, int, float]:
         """One lift of object ``object_id`` from contact ``position`` with frame ``rotation``."""
         sys_ = self.scene.physx_system
         sys_.unpack(self.state)
@@ -109,7 +124,11 @@ class DynamicsTester:
         in_obj = obj.pose.inv() * contact
         drive = self.scene.create_drive(self._cup, sapien.Pose(), obj, in_obj)
         f_imp, t_imp = cup.force_limit * self.dt, cup.torque_limit * self.dt
-        for setter in (drive.set_drive_property_x, drive.set_drive_property_y, drive.set_drive_property_z):
+        for setter in (
+            drive.set_drive_property_x,
+            drive.set_drive_property_y,
+            drive.set_drive_property_z,
+        ):
             setter(cup.stiffness, cup.damping, f_imp)
         k_rot = cup.torque_limit / max(cup.bend_angle, 1e-3)
         drive.set_drive_property_slerp(k_rot, k_rot * 0.05, t_imp)
@@ -147,6 +166,8 @@ class DynamicsTester:
         reason = np.full(m, -1, np.int8)
         rise = np.full(m, np.nan, np.float32)
         for i in np.nonzero(np.ones(m, bool) if mask is None else mask)[0]:
-            ok[i], reason[i], rise[i] = self.trial(int(grasps.object_id[i]), grasps.position[i], grasps.rotation[i])
+            ok[i], reason[i], rise[i] = self.trial(
+                int(grasps.object_id[i]), grasps.position[i], grasps.rotation[i]
+            )
         self.scene.physx_system.unpack(self.state)
         return DynamicsResult(ok, reason, rise)

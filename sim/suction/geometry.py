@@ -25,7 +25,12 @@ class RayHits:
 class SceneGeometry:
     """Ray casting against the exact meshes of a scene (metres, world frame)."""
 
-    def __init__(self, meshes: dict[int, trimesh.Trimesh], bin_spec: dict | None = None, ground_half: float = 5.0):
+    def __init__(
+        self,
+        meshes: dict[int, trimesh.Trimesh],
+        bin_spec: dict | None = None,
+        ground_half: float = 5.0,
+    ):
         self.meshes = meshes
         self._scene = o3d.t.geometry.RaycastingScene()
         self._solids = o3d.t.geometry.RaycastingScene()  # closed meshes only: inside tests
@@ -50,7 +55,9 @@ class SceneGeometry:
         self._gid_to_obj.append(oid)
 
     def _add_solid(self, v: np.ndarray, f: np.ndarray) -> None:
-        self._solids.add_triangles(o3d.core.Tensor(np.asarray(v, np.float32)), o3d.core.Tensor(np.asarray(f, np.uint32)))
+        self._solids.add_triangles(
+            o3d.core.Tensor(np.asarray(v, np.float32)), o3d.core.Tensor(np.asarray(f, np.uint32))
+        )
 
     def inside(self, points: np.ndarray) -> np.ndarray:
         """bool (...): points inside any object or the bin walls, or below the ground."""
@@ -75,7 +82,9 @@ class SceneGeometry:
         for o in rec.objects:
             m = rec.mesh(o)
             q, p = np.array(o["pose_wxyz_xyz"][:4]), np.array(o["pose_wxyz_xyz"][4:])
-            meshes[o["id"]] = trimesh.Trimesh(transform_points(pose_to_matrix(q, p), m.vertices), m.faces, process=False)
+            meshes[o["id"]] = trimesh.Trimesh(
+                transform_points(pose_to_matrix(q, p), m.vertices), m.faces, process=False
+            )
         return cls(meshes, rec.meta.get("bin"))
 
     @classmethod
@@ -83,7 +92,11 @@ class SceneGeometry:
         from dataclasses import asdict
 
         meshes = {
-            o.id: trimesh.Trimesh(transform_points(o.pose_matrix(), o.spec.mesh.vertices), o.spec.mesh.faces, process=False)
+            o.id: trimesh.Trimesh(
+                transform_points(o.pose_matrix(), o.spec.mesh.vertices),
+                o.spec.mesh.faces,
+                process=False,
+            )
             for o in clutter.objects
         }
         return cls(meshes, asdict(clutter.config.bin) if clutter.config.use_bin else None)

@@ -9,7 +9,9 @@ from scipy.spatial import cKDTree
 from sim.grasp import Grasps
 
 
-def farthest_point_sampling(points: np.ndarray, k: int, min_spacing: float = 0.0, seed: int = 0) -> np.ndarray:
+def farthest_point_sampling(
+    points: np.ndarray, k: int, min_spacing: float = 0.0, seed: int = 0
+) -> np.ndarray:
     """Indices of up to ``k`` points by iterative FPS, stopping early once the next point
     would be closer than ``min_spacing`` (m) to the chosen set. Written here because
     open3d's FPS has neither a seed nor a spacing stop."""
@@ -28,7 +30,13 @@ def farthest_point_sampling(points: np.ndarray, k: int, min_spacing: float = 0.0
     return np.array(chosen, np.int64)
 
 
-def darboux_frames(points: np.ndarray, normals: np.ndarray, centres: np.ndarray, centre_normals: np.ndarray, radius: float) -> np.ndarray:
+def darboux_frames(
+    points: np.ndarray,
+    normals: np.ndarray,
+    centres: np.ndarray,
+    centre_normals: np.ndarray,
+    radius: float,
+) -> np.ndarray:
     """(M,3,3) frames [approach, major, minor] at ``centres``.
 
     N = sum n n^T over the normals within ``radius``; its eigenvectors in decreasing order
@@ -50,7 +58,9 @@ def darboux_frames(points: np.ndarray, normals: np.ndarray, centres: np.ndarray,
     return np.stack([approach, v2, minor], axis=2)
 
 
-def sample_candidates(cloud, radius: float, per_object: int = 64, spacing: float | None = None, seed: int = 0) -> Grasps:
+def sample_candidates(
+    cloud, radius: float, per_object: int = 64, spacing: float | None = None, seed: int = 0
+) -> Grasps:
     """Candidates on every object (seg > 0) of ``cloud``: FPS with spacing tied to the cup
     radius (default: half of it), a Darboux frame from the object's own normals."""
     spacing = radius / 2 if spacing is None else spacing

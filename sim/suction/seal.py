@@ -26,7 +26,14 @@ from sim.suction.geometry import SceneGeometry
 
 # failure reasons (int8 codes stored with every candidate)
 OK, MISS, OTHER_OBJECT, DEFORMED, CONE_COLLISION, HOLE = 0, 1, 2, 3, 4, 5
-REASONS = {OK: "ok", MISS: "ray missed", OTHER_OBJECT: "hit another object", DEFORMED: "deformation over threshold", CONE_COLLISION: "cone face collides", HOLE: "hole inside the ring"}
+REASONS = {
+    OK: "ok",
+    MISS: "ray missed",
+    OTHER_OBJECT: "hit another object",
+    DEFORMED: "deformation over threshold",
+    CONE_COLLISION: "cone face collides",
+    HOLE: "hole inside the ring",
+}
 
 
 @dataclass
@@ -49,7 +56,11 @@ def _ring_points(grasps: Grasps, offsets: np.ndarray, back: float) -> np.ndarray
     """(M, V, 3) points at in-plane ``offsets``, ``back`` m behind each contact point."""
     a, maj, mnr = grasps.rotation[:, :, 0], grasps.rotation[:, :, 1], grasps.rotation[:, :, 2]
     centre = grasps.position - back * a
-    return centre[:, None, :] + offsets[None, :, 0, None] * maj[:, None, :] + offsets[None, :, 1, None] * mnr[:, None, :]
+    return (
+        centre[:, None, :]
+        + offsets[None, :, 0, None] * maj[:, None, :]
+        + offsets[None, :, 1, None] * mnr[:, None, :]
+    )
 
 
 def simsuction_seal(geom: SceneGeometry, grasps: Grasps, cup: CupSpec) -> SealResult:
@@ -66,7 +77,9 @@ def simsuction_seal(geom: SceneGeometry, grasps: Grasps, cup: CupSpec) -> SealRe
     ids = hits.ids.reshape(m, cup.rings, nv)
     miss = ~np.isfinite(t) | (t > cup.standoff + cup.radius * 2)
     other = (ids != grasps.object_id[:, None, None]) & ~miss
-    pts = origins.reshape(m, cup.rings, nv, 3) + np.where(miss, 0.0, t)[..., None] * dirs.reshape(m, cup.rings, nv, 3)
+    pts = origins.reshape(m, cup.rings, nv, 3) + np.where(miss, 0.0, t)[..., None] * dirs.reshape(
+        m, cup.rings, nv, 3
+    )
     edges = np.linalg.norm(np.roll(pts, -1, axis=2) - pts, axis=3)
     radii = cup.radius * np.arange(1, cup.rings + 1) / cup.rings
     l0 = 2 * radii * np.sin(np.pi / nv)
@@ -80,7 +93,9 @@ def simsuction_seal(geom: SceneGeometry, grasps: Grasps, cup: CupSpec) -> SealRe
     return SealResult(reason == OK, reason, np.minimum(max_strain, 1e3).astype(np.float32))
 
 
-def dexnet_seal(geom: SceneGeometry, grasps: Grasps, cup: CupSpec, check_interior: bool = False, n: int = 8) -> SealResult:
+def dexnet_seal(
+    geom: SceneGeometry, grasps: Grasps, cup: CupSpec, check_interior: bool = False, n: int = 8
+) -> SealResult:
     """The DexNet 3.0 spring-pyramid seal model, evaluated on the target object only."""
     m = len(grasps)
     if m == 0:
@@ -101,17 +116,28 @@ def dexnet_seal(geom: SceneGeometry, grasps: Grasps, cup: CupSpec, check_interio
     cone = np.linalg.norm(v - apex[:, None, :], axis=2)
     l_per, l_flex = 2 * cup.radius * np.sin(np.pi / n), 2 * cup.radius * np.sin(2 * np.pi / n)
     l_cone = np.hypot(cup.radius, cup.dexnet_cone_height)
-    strain = np.concatenate([np.abs(per - l_per) / l_per, np.abs(flex - l_flex) / l_flex, np.abs(cone - l_cone) / l_cone], axis=1)
+    strain = np.concatenate(
+        [
+            np.abs(per - l_per) / l_per,
+            np.abs(flex - l_flex) / l_flex,
+            np.abs(cone - l_cone) / l_cone,
+        ],
+        axis=1,
+    )
     missing = ~hit_ok.all(axis=1)
     max_strain = np.where(missing, np.inf, strain.max(axis=1))
     # cone faces: segments from the apex to points along each perimeter edge must not cut the target
     fr = np.linspace(0.0, 1.0, 5)[:-1]
-    edge_pts = v[:, :, None, :] + fr[None, None, :, None] * (np.roll(v, -1, axis=1) - v)[:, :, None, :]
+    edge_pts = (
+        v[:, :, None, :] + fr[None, None, :, None] * (np.roll(v, -1, axis=1) - v)[:, :, None, :]
+    )
     edge_pts = edge_pts.reshape(m, -1, 3)
     seg = edge_pts - apex[:, None, :]
     seg_len = np.linalg.norm(seg, axis=2)
     seg_dir = seg / np.maximum(seg_len, 1e-12)[..., None]
-    tc, hc = _cast_target_only(geom, np.broadcast_to(apex[:, None, :], seg.shape), seg_dir, grasps.object_id, None)
+    tc, hc = _cast_target_only(
+        geom, np.broadcast_to(apex[:, None, :], seg.shape), seg_dir, grasps.object_id, None
+    )
     cone_hit = (hc & (tc < seg_len * 0.97 - 1e-4)).any(axis=1)
     reason = np.full(m, OK, np.int8)
     reason[max_strain > cup.deformation_threshold] = DEFORMED
@@ -120,7 +146,13 @@ def dexnet_seal(geom: SceneGeometry, grasps: Grasps, cup: CupSpec, check_interio
         offsets, _ = ring_offsets(CupSpec(**{**cup.to_dict(), "rings": 4, "vertices": 16}))
         inner = offsets[np.linalg.norm(offsets, axis=1) < cup.radius * 0.999]
         o2 = _ring_points(grasps, inner, back)
-        t2, ok2 = _cast_target_only(geom, o2, np.broadcast_to(a[:, None, :], o2.shape), grasps.object_id, back + 2 * cup.radius)
+        t2, ok2 = _cast_target_only(
+            geom,
+            o2,
+            np.broadcast_to(a[:, None, :], o2.shape),
+            grasps.object_id,
+            back + 2 * cup.radius,
+        )
         reason[~ok2.all(axis=1) & (reason == OK)] = HOLE
     reason[missing] = MISS
     return SealResult(reason == OK, reason, np.minimum(max_strain, 1e3).astype(np.float32))

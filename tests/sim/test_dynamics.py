@@ -10,12 +10,14 @@ import trimesh
 from sim.grasp import frame_from_approach
 from sim.objects.library import ObjectSpec
 from sim.suction.cup import load_cup
-from sim.suction.dynamics import BROKE_FORCE, DynamicsTester, lift_profile, LiftConfig
+from sim.suction.dynamics import BROKE_FORCE, DynamicsTester, LiftConfig, lift_profile
 from sim.world import build_object, new_scene
 
 
 def box_spec(ext, name="box"):
-    return ObjectSpec(name, "box", 1, "red", (1, 0, 0, 1), trimesh.creation.box(extents=ext), "test")
+    return ObjectSpec(
+        name, "box", 1, "red", (1, 0, 0, 1), trimesh.creation.box(extents=ext), "test"
+    )
 
 
 def stack_scene(masses):
@@ -25,7 +27,9 @@ def stack_scene(masses):
     spec = box_spec([0.08, 0.08, 0.04])
     for i, m in enumerate(masses):
         density = m / spec.volume
-        ent = build_object(scene, spec, sapien.Pose([0, 0, 0.02 + 0.0401 * i]), density, 0.8, f"obj_{i + 1}")
+        ent = build_object(
+            scene, spec, sapien.Pose([0, 0, 0.02 + 0.0401 * i]), density, 0.8, f"obj_{i + 1}"
+        )
         bodies[i + 1] = ent
     for _ in range(120):
         scene.step()
@@ -43,16 +47,22 @@ def test_light_box_is_lifted_heavy_box_breaks_the_seal():
     assert ok and rise == pytest.approx(0.10, abs=0.01)
     ok, reason, rise = lift(*stack_scene([3.0]), 1, 0.04)  # 29 N > 20 N
     assert not ok and reason == BROKE_FORCE and rise < 0.05
-    ok, _, _ = lift(*stack_scene([3.0]), 1, 0.04, cup="bellows_25mm")  # still > 30 N with the lift's acceleration
+    ok, _, _ = lift(
+        *stack_scene([3.0]), 1, 0.04, cup="bellows_25mm"
+    )  # still > 30 N with the lift's acceleration
     assert not ok
-    ok, _, _ = lift(*stack_scene([2.0]), 1, 0.04, cup="bellows_25mm")  # 19.6 N (+ 4 N accelerating) < 30 N
+    ok, _, _ = lift(
+        *stack_scene([2.0]), 1, 0.04, cup="bellows_25mm"
+    )  # 19.6 N (+ 4 N accelerating) < 30 N
     assert ok
 
 
 def test_box_under_another_box_must_carry_the_combined_weight():
     ok, _, _ = lift(*stack_scene([0.5, 0.5]), 1, 0.04)  # the top one rides along: ~10 N
     assert ok
-    scene, bodies = stack_scene([0.5, 1.4])  # lifted at 2 m/s^2: 0.5 kg alone 5.9 N, together 22.4 N > 20 N
+    scene, bodies = stack_scene(
+        [0.5, 1.4]
+    )  # lifted at 2 m/s^2: 0.5 kg alone 5.9 N, together 22.4 N > 20 N
     ok, reason, _ = lift(scene, bodies, 1, 0.04)
     assert not ok and reason == BROKE_FORCE
     ok, _, _ = lift(scene, bodies, 2, 0.08)  # the top box alone (16.5 N) is fine

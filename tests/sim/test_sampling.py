@@ -34,7 +34,13 @@ def test_candidates_are_object_aware():
     seg = np.where(pts[:, 0] < 0.05, 1, 2).astype(np.int32)
     seg[:500] = 0
     nrm = np.tile([0.0, 0.0, 1.0], (3000, 1))
-    cloud = Cloud(pts.astype(np.float32), nrm.astype(np.float32), seg, np.zeros((3000, 3), np.uint8), np.zeros(3000, np.int16))
+    cloud = Cloud(
+        pts.astype(np.float32),
+        nrm.astype(np.float32),
+        seg,
+        np.zeros((3000, 3), np.uint8),
+        np.zeros(3000, np.int16),
+    )
     g = sample_candidates(cloud, radius=0.015, per_object=20)
     assert set(g.object_id) == {1, 2}
     for oid, p in zip(g.object_id, g.position, strict=True):

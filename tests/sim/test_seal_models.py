@@ -39,7 +39,9 @@ def test_flat_box_top_passes_both_models():
 def test_groove_between_dexnet_vertices_fools_dexnet_only():
     block = box([0.1, 0.1, 0.05], [0, 0, 0.025])
     groove = box([0.1, 0.003, 0.005], [0, 0, 0.05])
-    groove.apply_transform(trimesh.transformations.rotation_matrix(np.pi / 8, [0, 0, 1]))  # 22.5 deg: between vertices
+    groove.apply_transform(
+        trimesh.transformations.rotation_matrix(np.pi / 8, [0, 0, 1])
+    )  # 22.5 deg: between vertices
     grooved = trimesh.boolean.difference([block, groove], engine="manifold")
     geom = SceneGeometry({1: grooved})
     ss, dn = both(geom, top_grasp(0, 0, 0.05))
@@ -59,7 +61,9 @@ def test_hole_under_the_cup_fails_simsuction_and_dexnet_interior_option():
 
 
 def test_cup_straddling_two_touching_boxes_fails_simsuction():
-    geom = SceneGeometry({1: box([0.06, 0.1, 0.05], [-0.03, 0, 0.025]), 2: box([0.06, 0.1, 0.05], [0.03, 0, 0.025])})
+    geom = SceneGeometry(
+        {1: box([0.06, 0.1, 0.05], [-0.03, 0, 0.025]), 2: box([0.06, 0.1, 0.05], [0.03, 0, 0.025])}
+    )
     ss = seal.simsuction_seal(geom, top_grasp(-0.005, 0, 0.05), CUP)
     assert not ss.ok[0] and ss.reason[0] == seal.OTHER_OBJECT
 
@@ -84,7 +88,11 @@ def test_tilted_plane_strain_follows_the_cosine():
 def test_batched_result_matches_single_candidates():
     geom = SceneGeometry({1: box([0.1, 0.1, 0.05], [0, 0, 0.025])})
     xs = np.linspace(-0.049, 0.049, 9)
-    g = Grasps(np.ones(9), np.stack([xs, np.zeros(9), np.full(9, 0.05)], 1), frame_from_approach(np.tile([[0.0, 0, -1]], (9, 1))))
+    g = Grasps(
+        np.ones(9),
+        np.stack([xs, np.zeros(9), np.full(9, 0.05)], 1),
+        frame_from_approach(np.tile([[0.0, 0, -1]], (9, 1))),
+    )
     batch = seal.simsuction_seal(geom, g, CUP).ok
     single = [seal.simsuction_seal(geom, g.subset([i]), CUP).ok[0] for i in range(9)]
     assert list(batch) == single

@@ -1,0 +1,113 @@
+"""Annotate a generated scene with physics: sampling -> Q_collision -> Q_seal (both models)
+-> Q_dynamics, then point labels. Q = Q_collision x Q_seal x Q_dynamics, where Q_seal is
+the Sim-Suction model; the DexNet verdict is stored beside it for comparison."""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from sim.grasp import Grasps
+from sim.scene_dir import GeneratedScene
+from sim.suction import seal
+from sim.suction.collision_check import q_collision
+from sim.suction.cup import CupSpec
+from sim.suction.dynamics import DynamicsTester, LiftConfig
+from sim.suction.geometry import SceneGeometry
+from sim.suction.sampling import sample_candidates
+
+
+@dataclass
+class AnnotateConfig:
+    """How candidates are sampled and checked."""
+
+    per_object: int = 32  #: FPS candidates per object
+    spacing: float | None = None  #: m between candidates (default: half the cup radius)
+    dexnet_interior: bool = False  #: add Dex-Net's "no hole inside the ring" condition
+    dynamics: bool = True  #: run the lift trials (the slowest check)
+    lift: LiftConfig = field(default_factory=LiftConfig)
+
+
+@dataclass
+class Annotation:
+    grasps: Grasps
+    arrays: dict[str, np.ndarray]  #: per-candidate verdicts, written to grasps.npz
+    labels: np.ndarray  #: float32 (N,) per cloud point
+    timings: dict[str, float]
+
+
+def _tri(mask_evaluated: np.ndarray, ok: np.ndarray) -> np.ndarray:
+    """int8: 1 pass, 0 fail, -1 not evaluated."""
+    out = np.full(len(ok), -1, np.int8)
+    out[mask_evaluated] = ok[mask_evaluated].astype(np.int8)
+    return out
+
+
+def point_labels(cloud, grasps: Grasps, good: np.ndarray, radius: float) -> np.ndarray:
+    """1 for every cloud point within ``radius`` of a passing candidate on the same object."""
+    labels = np.zeros(len(cloud), np.float32)
+    for oid in np.unique(grasps.object_id[good]):
+        sel = np.nonzero(cloud.seg == oid)[0]
+        centres = grasps.position[good & (grasps.object_id == oid)]
+        if len(sel) == 0 or len(centres) == 0:
+            continue
+        d, _ = cKDTree(centres).query(cloud.points[sel], k=1, distance_upper_bound=radius)
+        labels[sel[np.isfinite(d)]] = 1.0
+    return labels
+
+
+def annotate(
+    gen: GeneratedScene, cup: CupSpec, cfg: AnnotateConfig = AnnotateConfig(), seed: int = 0
+) -> Annotation:
+    t0 = time.perf_counter()
+    geom = SceneGeometry.from_clutter(gen.clutter)
+    grasps = sample_candidates(gen.cloud, cup.radius, cfg.per_object, cfg.spacing, seed=seed)
+    t1 = time.perf_counter()
+    qc = q_collision(geom, grasps, cup)
+    t2 = time.perf_counter()
+    ss = seal.simsuction_seal(geom, grasps, cup)
+    t3 = time.perf_counter()
+    dn = seal.dexnet_seal(geom, grasps, cup, check_interior=cfg.dexnet_interior)
+    t4 = time.perf_counter()
+    m = len(grasps)
+    everything = np.ones(m, bool)
+    run_dyn = qc & ss.ok
+    if cfg.dynamics:
+        bodies = {o.id: o.entity for o in gen.clutter.objects}
+        dyn = DynamicsTester(gen.clutter.scene, bodies, cup, cfg.lift).run(grasps, run_dyn)
+        qd = _tri(run_dyn, dyn.ok)
+        dyn_reason, rise = dyn.reason, dyn.rise
+    else:
+        qd = np.full(m, -1, np.int8)
+        dyn_reason, rise = np.full(m, -1, np.int8), np.full(m, np.nan, np.float32)
+    t5 = time.perf_counter()
+    q = (qc & ss.ok & (qd == 1)).astype(np.int8)
+    labels = point_labels(gen.cloud, grasps, q == 1, cup.radius)
+    arrays = dict(
+        object_id=grasps.object_id,
+        position=grasps.position.astype(np.float32),
+        rotation=grasps.rotation.astype(np.float32),
+        q_collision=_tri(everything, qc),
+        q_seal=_tri(everything, ss.ok),
+        q_dynamics=qd,
+        q=q,
+        seal_reason=ss.reason,
+        seal_strain=ss.max_strain,
+        dexnet_seal=_tri(everything, dn.ok),
+        dexnet_reason=dn.reason,
+        dexnet_strain=dn.max_strain,
+        dynamics_reason=dyn_reason,
+        rise=rise,
+    )
+    timings = dict(
+        sample=t1 - t0,
+        collision=t2 - t1,
+        seal=t3 - t2,
+        dexnet=t4 - t3,
+        dynamics=t5 - t4,
+        trials=int(run_dyn.sum()),
+    )
+    return Annotation(grasps, arrays, labels, timings)

@@ -1,0 +1,113 @@
+"""End to end: annotate a scene, generate a small dataset (pool and Ray), resume, stats."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from sim.annotate import AnnotateConfig, annotate, point_labels
+from sim.dataset import DatasetConfig, generate_dataset, scene_done
+from sim.errors import SimError
+from sim.grasp import Grasps, frame_from_approach
+from sim.scene_dir import read_scene, write_scene
+from sim.stats import dataset_stats, format_stats
+from sim.suction.cup import load_cup
+
+TINY = dict(
+    num_objects=(2, 3), level="1", views=2, save_views=1, annotate=AnnotateConfig(per_object=6)
+)
+
+
+def test_annotation_is_consistent_and_labels_follow_passing_candidates(small_scene, tmp_path):
+    cup = load_cup()
+    ann = annotate(small_scene, cup, AnnotateConfig(per_object=12))
+    a = ann.arrays
+    assert len(a["q"]) == len(ann.grasps) > 0
+    # Q is the product, dynamics only ran where collision and seal passed
+    expect = (a["q_collision"] == 1) & (a["q_seal"] == 1) & (a["q_dynamics"] == 1)
+    np.testing.assert_array_equal(a["q"] == 1, expect)
+    assert np.all((a["q_dynamics"] >= 0) == ((a["q_collision"] == 1) & (a["q_seal"] == 1)))
+    assert set(np.unique(a["dexnet_seal"])) <= {0, 1}
+    path = write_scene(small_scene, tmp_path, ann, cup)
+    rec = read_scene(path)
+    assert rec.meta["cup"]["radius"] == cup.radius
+    labels = rec.labels()
+    cloud = rec.cloud()
+    assert labels.shape == (len(cloud),)
+    pos = np.nonzero(labels == 1)[0]
+    good = a["q"] == 1
+    if good.any():
+        assert len(pos) > 0
+        d = np.linalg.norm(cloud.points[pos][:, None] - a["position"][good][None], axis=2)
+        same = cloud.seg[pos][:, None] == a["object_id"][good][None]
+        assert np.all(np.min(np.where(same, d, np.inf), axis=1) <= cup.radius + 1e-6)
+
+
+def test_point_labels_ball_query_is_per_object():
+    from sim.cloud import Cloud
+
+    pts = np.array([[0, 0, 0], [0.01, 0, 0], [0.03, 0, 0], [0.005, 0, 0]], np.float32)
+    seg = np.array([1, 1, 1, 2], np.int32)
+    cloud = Cloud(pts, np.zeros_like(pts), seg, np.zeros((4, 3), np.uint8), np.zeros(4, np.int16))
+    g = Grasps([1], [[0, 0, 0]], frame_from_approach(np.array([[0.0, 0, -1]])))
+    lab = point_labels(cloud, g, np.array([True]), 0.015)
+    assert list(lab) == [1, 1, 0, 0]  # point 3 is close but on another object
+
+
+def test_dataset_resumes_and_stats(tmp_path):
+    cfg = DatasetConfig(scenes=2, **TINY)
+    res = generate_dataset(cfg, tmp_path, workers=1, progress=False)
+    assert res["generated"] == 2 and not res["failed"]
+    assert all(scene_done(tmp_path / f"scene_{s:06d}") for s in (0, 1))
+    before = (tmp_path / "scene_000000" / "grasps.npz").stat().st_mtime_ns
+    res2 = generate_dataset(DatasetConfig(scenes=3, **TINY), tmp_path, workers=1, progress=False)
+    assert res2["skipped"] == 2 and res2["generated"] == 1
+    assert (tmp_path / "scene_000000" / "grasps.npz").stat().st_mtime_ns == before
+    s = dataset_stats(tmp_path)
+    assert s["scenes"] == 3 and s["candidates"] > 0
+    assert 0 <= s["pass_rate"]["q_seal"] <= 1
+    assert "collision" in format_stats(s)
+    for p in s["plots"]:
+        assert p.endswith(".png")
+    json.dumps(s)
+
+
+def test_same_seed_same_labels(tmp_path):
+    cfg = DatasetConfig(scenes=1, **TINY)
+    generate_dataset(cfg, tmp_path / "a", progress=False)
+    generate_dataset(cfg, tmp_path / "b", progress=False)
+    ga, gb = (
+        read_scene(tmp_path / "a" / "scene_000000").grasps(),
+        read_scene(tmp_path / "b" / "scene_000000").grasps(),
+    )
+    for k in ("position", "q", "q_seal", "dexnet_seal", "q_dynamics"):
+        np.testing.assert_array_equal(ga[k], gb[k])
+
+
+def test_ray_local_cluster_gives_the_same_layout(tmp_path):
+    pytest.importorskip("ray")
+    res = generate_dataset(
+        DatasetConfig(scenes=2, **TINY), tmp_path, workers=2, ray_address="local", progress=False
+    )
+    assert res["generated"] == 2 and not res["failed"]
+    assert all(scene_done(tmp_path / f"scene_{s:06d}") for s in (0, 1))
+
+
+def test_stats_on_an_empty_folder_is_a_clear_error(tmp_path):
+    with pytest.raises(SimError, match="no annotated scene"):
+        dataset_stats(tmp_path)
+
+
+def test_cup_presets_and_bad_yaml(tmp_path):
+    small, big = load_cup("bellows_15mm"), load_cup("bellows_25mm")
+    assert (small.radius, small.force_limit, small.rings, small.vertices) == (0.015, 20.0, 15, 64)
+    assert (big.radius, big.force_limit) == (0.025, 30.0)
+    bad = tmp_path / "cup.yaml"
+    bad.write_text("radius: 1.5\n")
+    with pytest.raises(SimError, match="metres"):
+        load_cup(bad)
+    bad.write_text("radus: 0.01\n")
+    with pytest.raises(SimError, match="unknown keys"):
+        load_cup(bad)
