@@ -69,7 +69,13 @@ class SceneGeometry:
     def cast(self, origins: np.ndarray, directions: np.ndarray) -> RayHits:
         """Cast rays (unit ``directions``); one Embree call for the whole batch."""
         rays = np.concatenate([origins, directions], axis=-1).reshape(-1, 6).astype(np.float32)
-        out = self._scene.cast_rays(o3d.core.Tensor(rays))
+        return self.cast_rays(rays)
+
+    def cast_rays(self, rays: np.ndarray) -> RayHits:
+        """Cast prepared (N,6) float32 rays (origin, unit direction)."""
+        out = self._scene.cast_rays(
+            o3d.core.Tensor.from_numpy(np.ascontiguousarray(rays, np.float32))
+        )
         t = out["t_hit"].numpy()
         gid = out["geometry_ids"].numpy().astype(np.int64)
         gid = np.where(gid >= len(self._gid_to_obj), len(self._gid_to_obj), gid)

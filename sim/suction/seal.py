@@ -63,34 +63,51 @@ def _ring_points(grasps: Grasps, offsets: np.ndarray, back: float) -> np.ndarray
     )
 
 
+def seal_rays(grasps: Grasps, cup: CupSpec) -> np.ndarray:
+    """(M * rings * vertices, 6) float32 rays of the Sim-Suction model, built in place."""
+    m = len(grasps)
+    offsets, _ = ring_offsets(cup)
+    rot = grasps.rotation.astype(np.float32)
+    a = rot[:, :, 0]
+    centre = (grasps.position - cup.standoff * grasps.rotation[:, :, 0]).astype(np.float32)
+    # origin = centre + off_major * major + off_minor * minor, for all candidates at once
+    # one GEMM: (V,2) @ (2, M*3), instead of M small batched products
+    basis = np.ascontiguousarray(rot[:, :, 1:].transpose(2, 0, 1)).reshape(2, m * 3)
+    origins = (offsets.astype(np.float32) @ basis).reshape(len(offsets), m, 3).transpose(1, 0, 2)
+    origins = origins + centre[:, None, :]
+    rays = np.concatenate([origins, np.broadcast_to(a[:, None, :], origins.shape)], axis=2)
+    return rays.reshape(-1, 6)
+
+
 def simsuction_seal(geom: SceneGeometry, grasps: Grasps, cup: CupSpec) -> SealResult:
-    """The 960-ray Sim-Suction seal model; all rays of all candidates in one cast."""
+    """The 960-ray Sim-Suction seal model; all rays of all candidates in one cast.
+
+    Ring vertices differ only in-plane (orthogonal to the approach), so the edge between two
+    consecutive hits has length sqrt(L0^2 + (t_j+1 - t_j)^2) with L0 the undeformed chord:
+    the strain needs only the hit distances t, not the hit points."""
     m = len(grasps)
     if m == 0:
         return SealResult(np.zeros(0, bool), np.zeros(0, np.int8), np.zeros(0, np.float32))
-    offsets, _ = ring_offsets(cup)
-    origins = _ring_points(grasps, offsets, cup.standoff)
-    dirs = np.broadcast_to(grasps.approach[:, None, :], origins.shape)
-    hits = geom.cast(origins, dirs)
+    hits = geom.cast_rays(seal_rays(grasps, cup))
     nv = cup.vertices
     t = hits.t.reshape(m, cup.rings, nv)
     ids = hits.ids.reshape(m, cup.rings, nv)
-    miss = ~np.isfinite(t) | (t > cup.standoff + cup.radius * 2)
+    miss = ~(t <= cup.standoff + cup.radius * 2)  # inf (no hit) or too far to touch
     other = (ids != grasps.object_id[:, None, None]) & ~miss
-    pts = origins.reshape(m, cup.rings, nv, 3) + np.where(miss, 0.0, t)[..., None] * dirs.reshape(
-        m, cup.rings, nv, 3
-    )
-    edges = np.linalg.norm(np.roll(pts, -1, axis=2) - pts, axis=3)
-    radii = cup.radius * np.arange(1, cup.rings + 1) / cup.rings
-    l0 = 2 * radii * np.sin(np.pi / nv)
-    strain = np.abs(edges - l0[None, :, None]) / l0[None, :, None]
-    strain = np.where(miss | np.roll(miss, -1, axis=2), np.inf, strain)
-    max_strain = strain.reshape(m, -1).max(axis=1)
+    radii = cup.radius * np.arange(1, cup.rings + 1, dtype=np.float32) / cup.rings
+    l0 = (2 * radii * np.sin(np.pi / nv))[None, :, None]
+    dt = np.where(miss, np.float32(0), t)
+    dt = np.roll(dt, -1, axis=2) - dt
+    # strain grows with |dt| / l0 monotonically per ring: take the max of that, then convert
+    ratio = (np.abs(dt) / l0).reshape(m, -1).max(axis=1)
+    max_strain = np.sqrt(1 + ratio * ratio) - 1
     reason = np.full(m, OK, np.int8)
     reason[max_strain > cup.deformation_threshold] = DEFORMED
     reason[other.reshape(m, -1).any(axis=1)] = OTHER_OBJECT
-    reason[miss.reshape(m, -1).any(axis=1)] = MISS
-    return SealResult(reason == OK, reason, np.minimum(max_strain, 1e3).astype(np.float32))
+    any_miss = miss.reshape(m, -1).any(axis=1)
+    reason[any_miss] = MISS
+    max_strain = np.where(any_miss, 1e3, np.minimum(max_strain, 1e3))
+    return SealResult(reason == OK, reason, max_strain.astype(np.float32))
 
 
 def dexnet_seal(
