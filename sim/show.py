@@ -57,4 +57,66 @@ def show_scene(scene_dir: str | Path, out_dir: str | Path, max_views: int = 4) -
     p = out / "cloud_top_rgb.png"
     Image.fromarray(top_down(cloud.points, cloud.rgb)).save(p)
     written.append(p)
+    if (rec.path / "grasps.npz").is_file():
+        written += _grasp_pictures(rec, cloud, out)
     return written
+
+
+def _grasp_pictures(rec, cloud, out: Path) -> list[Path]:
+    """Score map (cloud coloured by label) and candidates coloured by verdict, from above."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    labels = rec.labels()
+    colours = np.where(
+        labels[:, None] > 0.5,
+        np.array([[40, 200, 60]], np.uint8),
+        np.array([[170, 170, 170]], np.uint8),
+    )
+    colours[cloud.seg == 0] = (235, 235, 235)
+    p_map = out / "score_map.png"
+    Image.fromarray(top_down(cloud.points, colours)).save(p_map)
+    g = rec.grasps()
+    verdict = np.full(len(g["q"]), "dynamics failed", dtype=object)
+    verdict[g["q_collision"] == 0] = "collision"
+    verdict[(g["q_collision"] == 1) & (g["q_seal"] == 0)] = "seal failed"
+    verdict[g["q"] == 1] = "pass"
+    style = {
+        "pass": "tab:green",
+        "seal failed": "tab:red",
+        "collision": "tab:orange",
+        "dynamics failed": "tab:blue",
+    }
+    fig, ax = plt.subplots(figsize=(7, 7))
+    bg = cloud.seg == 0
+    ax.scatter(cloud.points[~bg, 0], cloud.points[~bg, 1], s=0.2, c=cloud.rgb[~bg] / 255.0)
+    pos, app = g["position"], g["rotation"][:, :, 0]
+    for name, col in style.items():
+        sel = verdict == name
+        if sel.any():
+            # arrows point along the approach, from 2 cm behind the contact to the contact
+            ax.quiver(
+                pos[sel, 0] - 0.02 * app[sel, 0],
+                pos[sel, 1] - 0.02 * app[sel, 1],
+                0.02 * app[sel, 0],
+                0.02 * app[sel, 1],
+                color=col,
+                angles="xy",
+                scale_units="xy",
+                scale=1,
+                width=0.003,
+                label=f"{name} ({sel.sum()})",
+            )
+            ax.scatter(pos[sel, 0], pos[sel, 1], s=6, color=col)
+    ax.set_aspect("equal")
+    ax.set_xlabel("x (m)")
+    ax.set_ylabel("y (m)")
+    ax.legend(loc="upper right", fontsize=8)
+    ax.set_title("suction candidates, seen from above")
+    fig.tight_layout()
+    p_c = out / "candidates.png"
+    fig.savefig(p_c, dpi=110)
+    plt.close(fig)
+    return [p_map, p_c]

@@ -72,6 +72,10 @@ def test_dataset_resumes_and_stats(tmp_path):
     for p in s["plots"]:
         assert p.endswith(".png")
     json.dumps(s)
+    from sim.show import show_scene
+
+    pics = [p.name for p in show_scene(tmp_path / "scene_000000", tmp_path / "pics", max_views=1)]
+    assert "score_map.png" in pics and "candidates.png" in pics
 
 
 def test_same_seed_same_labels(tmp_path):
