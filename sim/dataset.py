@@ -5,6 +5,7 @@ grasps.npz is finished, so a rerun skips it and an interrupted run resumes."""
 
 from __future__ import annotations
 
+import json
 import logging
 import time
 import warnings
@@ -108,7 +109,7 @@ def generate_dataset(
     skipped = len(seeds) - len(todo)
     if skipped:
         log.info("%d of %d scenes already done: resuming", skipped, len(seeds))
-    (out / "dataset.json").write_text(__import__("json").dumps(asdict(cfg), indent=1))
+    (out / "dataset.json").write_text(json.dumps(asdict(cfg), indent=1))
     results: list[dict] = []
     failures: list[dict] = []
     t0 = time.perf_counter()

@@ -51,20 +51,24 @@ def new_scene(timestep: float = 1.0 / 240.0, ground_friction: float = 0.5) -> sa
     return scene
 
 
-def add_bin(scene: sapien.Scene, spec: BinSpec, friction: float = 0.5) -> sapien.Entity:
-    """Static bin: floor plus four walls (segmentation id 0, like the ground)."""
-    b = scene.create_actor_builder()
-    mat = physx.PhysxMaterial(friction, friction, 0.0)
-    rmat = srender.RenderMaterial(base_color=[0.25, 0.3, 0.35, 1])
+def bin_boxes(spec: BinSpec) -> list[tuple[list[float], list[float]]]:
+    """(centre, half extents) in m of the bin's floor and four walls."""
     hx, hy, h, w = spec.inner_x / 2, spec.inner_y / 2, spec.height, spec.wall
-    boxes = [
+    return [
         ([0, 0, w / 2], [hx + w, hy + w, w / 2]),
         ([hx + w / 2, 0, h / 2], [w / 2, hy + w, h / 2]),
         ([-hx - w / 2, 0, h / 2], [w / 2, hy + w, h / 2]),
         ([0, hy + w / 2, h / 2], [hx, w / 2, h / 2]),
         ([0, -hy - w / 2, h / 2], [hx, w / 2, h / 2]),
     ]
-    for p, half in boxes:
+
+
+def add_bin(scene: sapien.Scene, spec: BinSpec, friction: float = 0.5) -> sapien.Entity:
+    """Static bin: floor plus four walls (segmentation id 0, like the ground)."""
+    b = scene.create_actor_builder()
+    mat = physx.PhysxMaterial(friction, friction, 0.0)
+    rmat = srender.RenderMaterial(base_color=[0.25, 0.3, 0.35, 1])
+    for p, half in bin_boxes(spec):
         b.add_box_collision(sapien.Pose(p), half, material=mat)
         b.add_box_visual(sapien.Pose(p), half, material=rmat)
     b.set_name("bin")

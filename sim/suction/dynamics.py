@@ -95,7 +95,6 @@ class DynamicsTester:
         self.scene, self.bodies, self.cup, self.lift = scene, bodies, cup, lift
         self.dt = scene.get_timestep()
         self.profile = lift_profile(lift, self.dt)
-        self.state = scene.physx_system.pack()
         ent = sapien.Entity()
         ent.set_name("suction_cup")
         self._cup_body = sapien.physx.PhysxRigidDynamicComponent()

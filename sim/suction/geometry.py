@@ -109,17 +109,11 @@ class SceneGeometry:
 
 
 def _bin_boxes(b: dict) -> list[trimesh.Trimesh]:
-    hx, hy, h, w = b["inner_x"] / 2, b["inner_y"] / 2, b["height"], b["wall"]
-    specs = [
-        ([0, 0, w / 2], [2 * (hx + w), 2 * (hy + w), w]),
-        ([hx + w / 2, 0, h / 2], [w, 2 * (hy + w), h]),
-        ([-hx - w / 2, 0, h / 2], [w, 2 * (hy + w), h]),
-        ([0, hy + w / 2, h / 2], [2 * hx, w, h]),
-        ([0, -hy - w / 2, h / 2], [2 * hx, w, h]),
-    ]
+    from sim.world import BinSpec, bin_boxes
+
     out = []
-    for c, ext in specs:
-        box = trimesh.creation.box(extents=ext)
-        box.apply_translation(c)
+    for centre, half in bin_boxes(BinSpec(**b)):
+        box = trimesh.creation.box(extents=2 * np.asarray(half, float))
+        box.apply_translation(centre)
         out.append(box)
     return out
