@@ -13,7 +13,7 @@ from scipy.spatial import cKDTree
 from sim.grasp import Grasps
 from sim.scene_dir import GeneratedScene
 from sim.suction import seal
-from sim.suction.collision_check import q_collision
+from sim.suction.collision_check import collision_check
 from sim.suction.cup import CupSpec
 from sim.suction.dynamics import DynamicsTester, LiftConfig
 from sim.suction.geometry import SceneGeometry
@@ -66,7 +66,8 @@ def annotate(
     geom = SceneGeometry.from_clutter(gen.clutter)
     grasps = sample_candidates(gen.cloud, cup.radius, cfg.per_object, cfg.spacing, seed=seed)
     t1 = time.perf_counter()
-    qc = q_collision(geom, grasps, cup)
+    col = collision_check(geom, grasps, cup)
+    qc = col.ok
     t2 = time.perf_counter()
     ss = seal.simsuction_seal(geom, grasps, cup)
     t3 = time.perf_counter()
@@ -94,6 +95,7 @@ def annotate(
         q_seal=_tri(everything, ss.ok),
         q_dynamics=qd,
         q=q,
+        collision_reason=col.reason,
         seal_reason=ss.reason,
         seal_strain=ss.max_strain,
         dexnet_seal=_tri(everything, dn.ok),

@@ -31,7 +31,9 @@ class ClutterConfig:
     use_bin: bool = False  #: drop into a bin instead of onto the bare ground
     drop_low: tuple[float, float, float] = (-0.1, -0.1, 0.5)  #: m
     drop_high: tuple[float, float, float] = (0.1, 0.1, 0.8)  #: m
-    density_range: tuple[float, float] = (150.0, 800.0)  #: kg/m^3, household goods
+    #: kg/m^3: light packaging (200) to filled bottles, ceramics and tools (2500); the
+    #: objects are solid, so this is the bulk density of what they stand for
+    density_range: tuple[float, float] = (200.0, 2500.0)
     friction_range: tuple[float, float] = (0.0, 1.0)  #: Coulomb mu, as in the paper
     timestep: float = 1.0 / 240.0  #: s; lower it only if thin objects tunnel
     drop_interval: float = 0.3  #: s of simulation between drops; raise if objects interpenetrate

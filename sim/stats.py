@@ -11,6 +11,23 @@ from sim.errors import SceneDirError
 from sim.scene_dir import read_scene
 
 MASS_BINS = (0.0, 0.1, 0.2, 0.4, 0.8, 1.6, 1e9)  # kg
+REASON_KEYS = {  # reason array -> (verdict array, reason names)
+    "collision_reason": "q_collision",
+    "seal_reason": "q_seal",
+    "dexnet_reason": "dexnet_seal",
+    "dynamics_reason": "q_dynamics",
+}
+
+
+def _reason_names() -> dict[str, dict[int, str]]:
+    from sim.suction import collision_check, dynamics, seal
+
+    return {
+        "collision_reason": collision_check.REASONS,
+        "seal_reason": seal.REASONS,
+        "dexnet_reason": seal.REASONS,
+        "dynamics_reason": dynamics.REASONS,
+    }
 
 
 def _rate(v: np.ndarray) -> float | None:
@@ -28,6 +45,7 @@ def dataset_stats(root: str | Path, plots: bool = True) -> dict:
     rows = {
         k: [] for k in ("level", "mass", "q_collision", "q_seal", "dexnet_seal", "q_dynamics", "q")
     }
+    reasons: dict[str, list] = {k: [] for k in REASON_KEYS}
     n_objects = 0
     for d in dirs:
         rec = read_scene(d)
@@ -38,6 +56,9 @@ def dataset_stats(root: str | Path, plots: bool = True) -> dict:
         rows["mass"].append(np.array([objs[i]["mass"] for i in g["object_id"]]))
         for k in ("q_collision", "q_seal", "dexnet_seal", "q_dynamics", "q"):
             rows[k].append(g[k])
+        for k, verdict in REASON_KEYS.items():
+            if k in g:  # older datasets lack some reason arrays
+                reasons[k].append(g[k][g[verdict] == 0])
     r = {k: np.concatenate(v) for k, v in rows.items()}
     checks = ("q_collision", "q_seal", "dexnet_seal", "q_dynamics", "q")
     out = dict(
@@ -54,7 +75,16 @@ def dataset_stats(root: str | Path, plots: bool = True) -> dict:
             for lv in np.unique(r["level"])
         },
         per_mass_bin={},
+        failures={},
     )
+    names = _reason_names()
+    for k, parts in reasons.items():
+        if parts:
+            codes = np.concatenate(parts)
+            out["failures"][REASON_KEYS[k]] = {
+                names[k].get(int(c), f"code {int(c)}"): int((codes == c).sum())
+                for c in np.unique(codes)
+            }
     for lo, hi in zip(MASS_BINS[:-1], MASS_BINS[1:], strict=True):
         sel = (r["mass"] >= lo) & (r["mass"] < hi)
         if sel.any():
@@ -135,4 +165,11 @@ def format_stats(s: dict) -> str:
     lines.append(f"{'mass':>12} {'dynamics':>9} {'n':>7}")
     for b, d in s["per_mass_bin"].items():
         lines.append(f"{b:>12} {pct(d['q_dynamics']):>9} {d['candidates']:>7}")
+    if s.get("failures"):
+        lines.append("")
+        lines.append("failures by reason (of the candidates each check failed)")
+        for check, counts in s["failures"].items():
+            total = sum(counts.values()) or 1
+            parts = ", ".join(f"{n} {100 * c / total:.0f}%" for n, c in counts.items())
+            lines.append(f"  {check:<12} {parts}")
     return "\n".join(lines)

@@ -7,6 +7,8 @@ the tool are also tested for lying inside a solid, which a ray starting inside o
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 
 from sim.grasp import Grasps
@@ -14,13 +16,37 @@ from sim.suction.cup import CupSpec
 from sim.suction.geometry import SceneGeometry
 
 
+# failure reasons (int8 codes stored with every candidate), the first one found in this order
+OK, HITS_GROUND, HITS_OTHER, HITS_TARGET, INSIDE_SOLID = 0, 1, 2, 3, 4
+REASONS = {
+    OK: "ok",
+    HITS_GROUND: "tool hits the ground or bin",
+    HITS_OTHER: "tool hits another object",
+    HITS_TARGET: "tool hits the target itself",
+    INSIDE_SOLID: "tool inside a solid",
+}
+
+
+@dataclass
+class CollisionResult:
+    ok: np.ndarray  #: bool (M,)
+    reason: np.ndarray  #: int8 (M,), one of the codes above
+
+
 def q_collision(
     geom: SceneGeometry, grasps: Grasps, cup: CupSpec, n_around: int = 32, clearance: float = 0.002
 ) -> np.ndarray:
     """bool (M,): True where the tool is free of collision."""
+    return collision_check(geom, grasps, cup, n_around, clearance).ok
+
+
+def collision_check(
+    geom: SceneGeometry, grasps: Grasps, cup: CupSpec, n_around: int = 32, clearance: float = 0.002
+) -> CollisionResult:
+    """Q_collision with the reason of each failure."""
     m = len(grasps)
     if m == 0:
-        return np.zeros(0, bool)
+        return CollisionResult(np.zeros(0, bool), np.zeros(0, np.int8))
     a, maj, mnr = grasps.rotation[:, :, 0], grasps.rotation[:, :, 1], grasps.rotation[:, :, 2]
     phi = 2 * np.pi * np.arange(n_around) / n_around
     circle = np.stack([np.cos(phi), np.sin(phi)], axis=1)
@@ -38,14 +64,22 @@ def q_collision(
     o_tool = at(ring, cup.height)
     d_tool = np.broadcast_to(-a[:, None, :], o_tool.shape)
     h_tool = geom.cast(o_tool, d_tool)
-    hit_tool = (h_tool.t.reshape(m, -1) < cup.tool_length).any(axis=1)
+    hit_tool = h_tool.t.reshape(m, -1) < cup.tool_length
     # bellows side: from just off the lip (clearance) back to the tool
     o_cup = at(circle * cup.radius, clearance)
     d_cup = np.broadcast_to(-a[:, None, :], o_cup.shape)
     h_cup = geom.cast(o_cup, d_cup)
-    hit_cup = (h_cup.t.reshape(m, -1) < cup.height - clearance).any(axis=1)
+    hit_cup = h_cup.t.reshape(m, -1) < cup.height - clearance
     # rays cannot see a solid that swallows them whole: test sample points of the tool too
     levels = np.arange(cup.height, cup.height + cup.tool_length + 1e-9, 0.01)
     samples = np.concatenate([at(ring, b) for b in levels], axis=1)
     inside = geom.inside(samples).any(axis=1)
-    return ~(hit_tool | hit_cup | inside)
+    hit = np.concatenate([hit_tool, hit_cup], axis=1)
+    ids = np.concatenate([h_tool.ids.reshape(m, -1), h_cup.ids.reshape(m, -1)], axis=1)
+    tgt = grasps.object_id[:, None]
+    reason = np.full(m, OK, np.int8)
+    reason[inside] = INSIDE_SOLID
+    reason[(hit & (ids == tgt)).any(axis=1)] = HITS_TARGET
+    reason[(hit & (ids != tgt) & (ids > 0)).any(axis=1)] = HITS_OTHER
+    reason[(hit & (ids == 0)).any(axis=1) | (samples[..., 2] < 0).any(axis=1)] = HITS_GROUND
+    return CollisionResult(reason == OK, reason)

@@ -67,15 +67,21 @@ def seal_rays(grasps: Grasps, cup: CupSpec) -> np.ndarray:
     """(M * rings * vertices, 6) float32 rays of the Sim-Suction model, built in place."""
     m = len(grasps)
     offsets, _ = ring_offsets(cup)
+    nv = len(offsets)
     rot = grasps.rotation.astype(np.float32)
-    a = rot[:, :, 0]
     centre = (grasps.position - cup.standoff * grasps.rotation[:, :, 0]).astype(np.float32)
-    # origin = centre + off_major * major + off_minor * minor, for all candidates at once
-    # one GEMM: (V,2) @ (2, M*3), instead of M small batched products
-    basis = np.ascontiguousarray(rot[:, :, 1:].transpose(2, 0, 1)).reshape(2, m * 3)
-    origins = (offsets.astype(np.float32) @ basis).reshape(len(offsets), m, 3).transpose(1, 0, 2)
-    origins = origins + centre[:, None, :]
-    rays = np.concatenate([origins, np.broadcast_to(a[:, None, :], origins.shape)], axis=2)
+    rays = np.empty((m, nv, 6), np.float32)
+    # origin = centre + off_major * major + off_minor * minor, written straight into the ray
+    # buffer with elementwise ops. Not a BLAS product: OpenBLAS threads keep spinning after a
+    # call and steal the cores from the Embree cast that follows (measured: +20 ms per cast).
+    ox, oy = (np.ascontiguousarray(c, np.float32)[None, :] for c in offsets.T)
+    tmp = np.empty((m, nv), np.float32)
+    for k in range(3):  # per coordinate on contiguous (M, V) planes
+        np.multiply(rot[:, k, 1, None], ox, out=tmp)
+        tmp += rot[:, k, 2, None] * oy
+        tmp += centre[:, k, None]
+        rays[:, :, k] = tmp
+        rays[:, :, 3 + k] = rot[:, k, 0, None]
     return rays.reshape(-1, 6)
 
 
@@ -84,27 +90,32 @@ def simsuction_seal(geom: SceneGeometry, grasps: Grasps, cup: CupSpec) -> SealRe
 
     Ring vertices differ only in-plane (orthogonal to the approach), so the edge between two
     consecutive hits has length sqrt(L0^2 + (t_j+1 - t_j)^2) with L0 the undeformed chord:
-    the strain needs only the hit distances t, not the hit points."""
+    the strain needs only the hit distances t, not the hit points. Every test is one
+    per-candidate reduction over the hit arrays (no per-ray boolean masks), so the model
+    costs little beyond the ray casting itself."""
     m = len(grasps)
     if m == 0:
         return SealResult(np.zeros(0, bool), np.zeros(0, np.int8), np.zeros(0, np.float32))
     hits = geom.cast_rays(seal_rays(grasps, cup))
     nv = cup.vertices
     t = hits.t.reshape(m, cup.rings, nv)
-    ids = hits.ids.reshape(m, cup.rings, nv)
-    miss = ~(t <= cup.standoff + cup.radius * 2)  # inf (no hit) or too far to touch
-    other = (ids != grasps.object_id[:, None, None]) & ~miss
+    ids = hits.ids.reshape(m, -1)
+    # a miss is no hit (inf) or a hit too far to touch: the largest t tells for all rays
+    any_miss = ~(t.reshape(m, -1).max(axis=1) <= cup.standoff + cup.radius * 2)
+    # with no miss, every id must equal the target: its min and max tell
+    tgt = grasps.object_id.astype(ids.dtype)
+    other = (ids.min(axis=1) != tgt) | (ids.max(axis=1) != tgt)
     radii = cup.radius * np.arange(1, cup.rings + 1, dtype=np.float32) / cup.rings
-    l0 = (2 * radii * np.sin(np.pi / nv))[None, :, None]
-    dt = np.where(miss, np.float32(0), t)
-    dt = np.roll(dt, -1, axis=2) - dt
-    # strain grows with |dt| / l0 monotonically per ring: take the max of that, then convert
-    ratio = (np.abs(dt) / l0).reshape(m, -1).max(axis=1)
+    l0 = 2 * radii * np.float32(np.sin(np.pi / nv))
+    with np.errstate(invalid="ignore"):  # inf - inf on misses; those are MISS anyway
+        dt = np.abs(np.diff(t, axis=2)).max(axis=2)
+        dt = np.maximum(dt, np.abs(t[:, :, 0] - t[:, :, -1]))  # the closing edge of each ring
+        # strain grows with |dt| / l0 monotonically: take the max of that, then convert
+        ratio = (dt / l0[None, :]).max(axis=1)
     max_strain = np.sqrt(1 + ratio * ratio) - 1
     reason = np.full(m, OK, np.int8)
     reason[max_strain > cup.deformation_threshold] = DEFORMED
-    reason[other.reshape(m, -1).any(axis=1)] = OTHER_OBJECT
-    any_miss = miss.reshape(m, -1).any(axis=1)
+    reason[other] = OTHER_OBJECT
     reason[any_miss] = MISS
     max_strain = np.where(any_miss, 1e3, np.minimum(max_strain, 1e3))
     return SealResult(reason == OK, reason, max_strain.astype(np.float32))

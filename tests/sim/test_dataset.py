@@ -69,6 +69,10 @@ def test_dataset_resumes_and_stats(tmp_path):
     assert s["scenes"] == 3 and s["candidates"] > 0
     assert 0 <= s["pass_rate"]["q_seal"] <= 1
     assert "collision" in format_stats(s)
+    # failures are counted per reason, and they add up to the failed candidates
+    n_seal_fail = round(s["candidates"] * (1 - s["pass_rate"]["q_seal"]))
+    assert sum(s["failures"]["q_seal"].values()) == n_seal_fail
+    assert "failures by reason" in format_stats(s)
     for p in s["plots"]:
         assert p.endswith(".png")
     json.dumps(s)

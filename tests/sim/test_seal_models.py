@@ -8,6 +8,7 @@ import trimesh
 
 from sim.grasp import Grasps, frame_from_approach
 from sim.suction import seal
+from sim.suction import collision_check as cc
 from sim.suction.collision_check import q_collision
 from sim.suction.cup import load_cup
 from sim.suction.geometry import SceneGeometry
@@ -111,3 +112,15 @@ def test_tool_intersecting_a_neighbour_fails_collision():
     assert not q_collision(SceneGeometry({1: low, 2: side}), g, CUP)[0]
     far = box([0.04, 0.04, 0.2], [0.2, 0, 0.13])
     assert q_collision(SceneGeometry({1: low, 2: far}), g, CUP)[0]
+    assert cc.collision_check(geom_blocked, g, CUP).reason[0] == cc.HITS_OTHER
+
+
+def test_collision_reasons_tell_ground_from_neighbour():
+    low = box([0.1, 0.1, 0.03], [0, 0, 0.015])
+    # a side grasp 1 cm above the ground: the 2 cm tool outline reaches into the ground
+    side = Grasps([1], [[0.05, 0.0, 0.01]], frame_from_approach(np.array([[-1.0, 0.0, 0.0]])))
+    r = cc.collision_check(SceneGeometry({1: low}), side, CUP)
+    assert not r.ok[0] and r.reason[0] == cc.HITS_GROUND
+    up = top_grasp(0, 0, 0.03)
+    r = cc.collision_check(SceneGeometry({1: low}), up, CUP)
+    assert r.ok[0] and r.reason[0] == cc.OK
