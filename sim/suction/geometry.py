@@ -30,17 +30,25 @@ class SceneGeometry:
         meshes: dict[int, trimesh.Trimesh],
         bin_spec: dict | None = None,
         ground_half: float = 5.0,
+        solid: bool = True,
+        ground_z: float | None = 0.0,
     ):
+        """``solid``: the meshes are closed, so points can be tested for lying inside them
+        (False for surfaces reconstructed from an observed cloud). ``ground_z``: height of the
+        ground plane (None: no plane)."""
         self.meshes = meshes
+        self.solid, self.ground_z = solid, ground_z
         self._scene = o3d.t.geometry.RaycastingScene()
         self._solids = o3d.t.geometry.RaycastingScene()  # closed meshes only: inside tests
         self._gid_to_obj: list[int] = []
         for oid, m in sorted(meshes.items()):
             self._add(np.asarray(m.vertices), np.asarray(m.faces), oid)
-            self._add_solid(np.asarray(m.vertices), np.asarray(m.faces))
-        g = ground_half
-        ground_v = np.array([[-g, -g, 0], [g, -g, 0], [g, g, 0], [-g, g, 0]], float)
-        self._add(ground_v, np.array([[0, 1, 2], [0, 2, 3]]), GROUND)
+            if solid:
+                self._add_solid(np.asarray(m.vertices), np.asarray(m.faces))
+        if ground_z is not None:
+            g, z = ground_half, ground_z
+            ground_v = np.array([[-g, -g, z], [g, -g, z], [g, g, z], [-g, g, z]], float)
+            self._add(ground_v, np.array([[0, 1, 2], [0, 2, 3]]), GROUND)
         if bin_spec:
             for box in _bin_boxes(bin_spec):
                 self._add(np.asarray(box.vertices), np.asarray(box.faces), GROUND)
@@ -63,8 +71,11 @@ class SceneGeometry:
         """bool (...): points inside any object or the bin walls, or below the ground."""
         shape = points.shape[:-1]
         q = np.asarray(points, np.float32).reshape(-1, 3)
+        below = np.zeros(len(q), bool) if self.ground_z is None else q[:, 2] < self.ground_z
+        if not self.solid:
+            return below.reshape(shape)
         occ = self._solids.compute_occupancy(o3d.core.Tensor(q)).numpy().astype(bool)
-        return (occ | (q[:, 2] < 0.0)).reshape(shape)
+        return (occ | below).reshape(shape)
 
     def cast(self, origins: np.ndarray, directions: np.ndarray) -> RayHits:
         """Cast rays (unit ``directions``); one Embree call for the whole batch."""

@@ -1,0 +1,231 @@
+"""The policy layer every grasp source plugs into (paper, Sec. V-B).
+
+observation -> candidate points (FPS per instance) -> 6D pose per point (Darboux frame of
+the cup-radius neighbourhood) -> safety margins (neighbouring instances, ground) -> score
+(the one stage a policy supplies) -> ranking (best per object first, then the next-best
+order, with non-maximum suppression by distance).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from typing import Protocol
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from policy.observation import Observation
+from policy.surface import instance_ids
+from sim.grasp import Grasps
+from sim.suction.cup import CupSpec
+from sim.suction.sampling import darboux_frames, farthest_point_sampling
+
+# why a candidate was dropped before scoring
+KEPT, ON_GROUND, NEAR_NEIGHBOUR = 0, 1, 2
+
+
+@dataclass(frozen=True)
+class LayerConfig:
+    per_object: int = 48  #: FPS candidate points per instance
+    spacing: float | None = None  #: m between candidates (default: half the cup radius)
+    margin: float = 0.01  #: m of clearance from other instances around the cup and tool
+    margin_points: int = 2  #: neighbour points inside the margin that drop a candidate
+    ground_tol: float = 0.005  #: m above the support plane still counted as ground
+    nms_radius: float | None = None  #: m between kept grasps of one object (default: cup radius)
+    min_score: float = 0.0  #: scores below are dropped
+    seed: int = 0
+
+
+@dataclass
+class Candidates:
+    """Candidate points of an observation and their 6D suction poses."""
+
+    index: np.ndarray  #: int64 (M,) into the observation's points
+    grasps: Grasps
+
+    def __len__(self) -> int:
+        return len(self.index)
+
+    def subset(self, sel) -> Candidates:
+        return Candidates(self.index[sel], self.grasps.subset(sel))
+
+
+class Policy(Protocol):
+    """A grasp source: scores candidates in [0, 1] (higher is better)."""
+
+    name: str
+
+    def score(self, obs: Observation, cand: Candidates, cup: CupSpec) -> np.ndarray: ...
+
+
+@dataclass
+class Prediction:
+    """Ranked grasps: the first ``n_best`` are the best of each object (by score), the rest
+    the next-best order to fall back on when a grasp cannot be planned."""
+
+    grasps: Grasps
+    scores: np.ndarray  #: float32 (K,), in rank order
+    index: np.ndarray  #: int64 (K,) into the observation's points
+    n_best: int
+    policy: str
+    timings: dict = field(default_factory=dict)  #: s per stage
+    counts: dict = field(default_factory=dict)  #: candidates at each stage
+
+    def __len__(self) -> int:
+        return len(self.scores)
+
+    def to_json(self, top: int | None = None) -> dict:
+        k = len(self) if top is None else min(top, len(self))
+        return dict(
+            policy=self.policy,
+            n_best=self.n_best,
+            timings_s=self.timings,
+            counts=self.counts,
+            grasps=[
+                dict(
+                    rank=i,
+                    object_id=int(self.grasps.object_id[i]),
+                    score=float(self.scores[i]),
+                    position=self.grasps.position[i].tolist(),
+                    approach=self.grasps.rotation[i, :, 0].tolist(),
+                    rotation=self.grasps.rotation[i].tolist(),
+                )
+                for i in range(k)
+            ],
+        )
+
+
+def candidate_points(obs: Observation, cup: CupSpec, cfg: LayerConfig) -> np.ndarray:
+    """Indices of FPS candidate points on every instance (never on the ground)."""
+    ids = instance_ids(obs, cfg.ground_tol)
+    spacing = cup.radius / 2 if cfg.spacing is None else cfg.spacing
+    out = []
+    for oid in np.unique(ids):
+        if oid <= 0:
+            continue
+        sel = np.nonzero(ids == oid)[0]
+        idx = farthest_point_sampling(
+            obs.points[sel].astype(np.float64), cfg.per_object, spacing, seed=cfg.seed + int(oid)
+        )
+        out.append(sel[idx])
+    return np.concatenate(out) if out else np.zeros(0, np.int64)
+
+
+def poses(obs: Observation, index: np.ndarray, radius: float, ground_tol: float = 0.005) -> Candidates:
+    """The 6D pose of each candidate point: Darboux frame of its instance's normals within
+    ``radius``; the approach is the negative outward normal direction."""
+    ids = instance_ids(obs, ground_tol)
+    parts_i, parts_g = [], []
+    for oid in np.unique(ids[index]):
+        own = np.nonzero(ids == oid)[0]
+        pick = index[ids[index] == oid]
+        pts, nrm = obs.points[own].astype(np.float64), obs.normals[own].astype(np.float64)
+        rot = darboux_frames(
+            pts, nrm, obs.points[pick].astype(np.float64), obs.normals[pick].astype(np.float64), radius
+        )
+        parts_i.append(pick)
+        parts_g.append(Grasps(np.full(len(pick), oid), obs.points[pick], rot))
+    if not parts_i:
+        return Candidates(np.zeros(0, np.int64), Grasps.concat([]))
+    return Candidates(np.concatenate(parts_i), Grasps.concat(parts_g))
+
+
+def safety_margin(
+    obs: Observation, cand: Candidates, cup: CupSpec, cfg: LayerConfig
+) -> np.ndarray:
+    """int8 (M,) KEPT / ON_GROUND / NEAR_NEIGHBOUR.
+
+    The cup (radius + margin, over its height) and the tool (tool radius + margin, over the
+    tool length) are covered by balls along the approach axis; a candidate is dropped when
+    ``margin_points`` or more points of another instance lie inside them. Without instance
+    masks only the ground test applies."""
+    m = len(cand)
+    out = np.zeros(m, np.int8)
+    if m == 0:
+        return out
+    g = cand.grasps
+    if obs.ground_z is not None:
+        out[g.position[:, 2] < obs.ground_z + cfg.ground_tol] = ON_GROUND
+    if not obs.has_instances:
+        return out
+    ids = instance_ids(obs, cfg.ground_tol)
+    a = g.approach
+    r_cup, r_tool = cup.radius + cfg.margin, cup.tool_radius + cfg.margin
+    s_cup = np.linspace(0.0, cup.height, max(2, int(np.ceil(cup.height / (r_cup / 2))) + 1))
+    s_tool = np.arange(cup.height + r_tool / 2, cup.height + cup.tool_length + 1e-9, r_tool)
+    objects = ids > 0
+    tree_all = cKDTree(obs.points[objects])
+    counts = np.zeros(m, np.int64)
+    for s_list, r in ((s_cup, r_cup), (s_tool, r_tool)):
+        centres = g.position[:, None, :] - s_list[None, :, None] * a[:, None, :]
+        total = tree_all.query_ball_point(centres.reshape(-1, 3), r, return_length=True)
+        own = np.zeros_like(total)
+        flat_obj = np.repeat(g.object_id, len(s_list))
+        for oid in np.unique(g.object_id):
+            sel = flat_obj == oid
+            tree_own = cKDTree(obs.points[ids == oid])
+            own[sel] = tree_own.query_ball_point(centres.reshape(-1, 3)[sel], r, return_length=True)
+        # a point of another object in any ball counts; own points never do
+        counts = np.maximum(counts, (total - own).reshape(m, -1).max(axis=1))
+    out[(counts >= cfg.margin_points) & (out == KEPT)] = NEAR_NEIGHBOUR
+    return out
+
+
+def rank(grasps: Grasps, scores: np.ndarray, nms_radius: float) -> tuple[np.ndarray, int]:
+    """(order, n_best): candidate indices, best per object first (by score), then the others
+    by score; greedy non-maximum suppression drops a candidate within ``nms_radius`` of a
+    better one on the same object. Ties go to the lower index, so the order is deterministic."""
+    order = np.lexsort((np.arange(len(scores)), -np.asarray(scores, np.float64)))
+    kept: list[int] = []
+    by_obj: dict[int, list[int]] = {}
+    for i in order:
+        oid = int(grasps.object_id[i])
+        mine = by_obj.setdefault(oid, [])
+        if mine and np.min(np.linalg.norm(grasps.position[mine] - grasps.position[i], axis=1)) < nms_radius:
+            continue
+        mine.append(int(i))
+        kept.append(int(i))
+    best = [v[0] for v in by_obj.values()]
+    best.sort(key=lambda i: (-float(scores[i]), i))
+    bset = set(best)
+    rest = [i for i in kept if i not in bset]
+    return np.array(best + rest, np.int64), len(best)
+
+
+def predict(
+    obs: Observation, policy: Policy, cup: CupSpec, cfg: LayerConfig = LayerConfig()
+) -> Prediction:
+    """Run the whole layer with ``policy`` as the score stage."""
+    t0 = time.perf_counter()
+    idx = candidate_points(obs, cup, cfg)
+    cand = poses(obs, idx, cup.radius, cfg.ground_tol)
+    t1 = time.perf_counter()
+    why = safety_margin(obs, cand, cup, cfg)
+    kept = cand.subset(why == KEPT)
+    t2 = time.perf_counter()
+    scores = np.asarray(policy.score(obs, kept, cup), np.float32) if len(kept) else np.zeros(0, np.float32)
+    if scores.shape != (len(kept),):
+        raise ValueError(f"policy {policy.name} returned {scores.shape} scores for {len(kept)} candidates")
+    t3 = time.perf_counter()
+    good = scores >= cfg.min_score
+    kept, scores = kept.subset(good), scores[good]
+    nms = cup.radius if cfg.nms_radius is None else cfg.nms_radius
+    order, n_best = rank(kept.grasps, scores, nms)
+    t4 = time.perf_counter()
+    return Prediction(
+        kept.grasps.subset(order),
+        scores[order],
+        kept.index[order],
+        n_best,
+        policy.name,
+        timings=dict(sample_pose=t1 - t0, margin=t2 - t1, score=t3 - t2, rank=t4 - t3, total=t4 - t0),
+        counts=dict(
+            points=len(obs),
+            candidates=len(cand),
+            on_ground=int((why == ON_GROUND).sum()),
+            near_neighbour=int((why == NEAR_NEIGHBOUR).sum()),
+            below_min_score=int((~good).sum()),
+            ranked=len(order),
+        ),
+    )

@@ -1,0 +1,116 @@
+"""Policies that need no training: analytic (the dataset pipeline as a model-based strategy),
+the paper's normal-variance baseline, and Dex-Net 3.0's seal + wrench model.
+
+Each supplies only the score stage of :mod:`policy.layer`."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from policy.layer import Candidates
+from policy.observation import Observation
+from policy.surface import instance_ids, observed_geometry
+from policy.wrench import WrenchConfig, robust_wrench_resistance
+from sim.suction import seal
+from sim.suction.collision_check import collision_check
+from sim.suction.cup import CupSpec
+
+
+def _centroids(obs: Observation, cand: Candidates) -> np.ndarray:
+    """(M,3) centroid of each candidate's instance as observed (a centre-of-mass estimate)."""
+    ids = instance_ids(obs)
+    out = np.zeros((len(cand), 3))
+    for oid in np.unique(cand.grasps.object_id):
+        out[cand.grasps.object_id == oid] = obs.points[ids == oid].mean(axis=0)
+    return out
+
+
+def _off_axis(cand: Candidates, com: np.ndarray) -> np.ndarray:
+    """(M,) distance (m) of the centre of mass from the approach line: the lever arm of the
+    object's weight about the cup when lifted vertically."""
+    d = com - cand.grasps.position
+    a = cand.grasps.approach
+    return np.linalg.norm(d - np.sum(d * a, axis=1, keepdims=True) * a, axis=1)
+
+
+@dataclass
+class AnalyticPolicy:
+    """Object-aware candidates, Q_collision and the 960-ray Sim-Suction seal model on the
+    observed surface. A candidate that fails either check scores 0; one that passes scores
+    in [0.5, 1]: higher for a smaller seal strain and a shorter lever arm of the object's
+    weight (the observed centroid's distance from the approach line; the dynamics the
+    dataset checks in simulation cannot be run on a cloud without masses)."""
+
+    name: str = "analytic"
+    strain_weight: float = 0.25
+    lever_weight: float = 0.25
+    lever_scale: float = 0.03  #: m of lever arm that halves the lever term
+    mesh_step: int = 1  #: pixel step of the range-image mesh
+
+    def score(self, obs: Observation, cand: Candidates, cup: CupSpec) -> np.ndarray:
+        geom = observed_geometry(obs, self.mesh_step)
+        g = cand.grasps
+        ok = collision_check(geom, g, cup).ok
+        ss = seal.simsuction_seal(geom, g, cup)
+        ok &= ss.ok
+        quality = np.clip(1.0 - ss.max_strain / cup.deformation_threshold, 0.0, 1.0)
+        lever = 1.0 / (1.0 + _off_axis(cand, _centroids(obs, cand)) / self.lever_scale)
+        base = 1.0 - self.strain_weight - self.lever_weight
+        return np.where(ok, base + self.strain_weight * quality + self.lever_weight * lever, 0.0)
+
+
+@dataclass
+class BaselinePolicy:
+    """The paper's normal-variance baseline: the variance of the normals within a 1.5 cm ball
+    (ground points removed with the instance masks); flat is good. Score = 1 - variance,
+    variance = 1 - |mean normal|^2 in [0, 1]."""
+
+    name: str = "baseline"
+    radius: float = 0.015
+
+    def score(self, obs: Observation, cand: Candidates, cup: CupSpec) -> np.ndarray:
+        keep = instance_ids(obs) > 0
+        pts, nrm = obs.points[keep], obs.normals[keep]
+        tree = cKDTree(pts)
+        nb = tree.query_ball_point(cand.grasps.position, self.radius)
+        out = np.zeros(len(cand))
+        for i, idx in enumerate(nb):
+            if idx:
+                mean = nrm[idx].mean(axis=0)
+                out[i] = float(mean @ mean)  # 1 - variance
+        return out
+
+
+@dataclass
+class DexNetPolicy:
+    """Dex-Net 3.0: the 8-vertex spring seal model (target only, perimeter only by default)
+    and robust wrench resistance of the object's weight (closed-form QP, see
+    :mod:`policy.wrench`), with the observed centroid as centre of mass. A sealing
+    candidate scores 0.5 + 0.4 * P(resist) + 0.1 * (1 - strain / threshold): the robust
+    wrench term decides, the spring strain breaks its ties; a non-sealing one scores 0."""
+
+    name: str = "dexnet"
+    check_interior: bool = False
+    wrench: WrenchConfig = field(default_factory=WrenchConfig)
+    mesh_step: int = 1
+
+    def score(self, obs: Observation, cand: Candidates, cup: CupSpec) -> np.ndarray:
+        geom = observed_geometry(obs, self.mesh_step)
+        g = cand.grasps
+        dn = seal.dexnet_seal(geom, g, cup, check_interior=self.check_interior)
+        p = robust_wrench_resistance(g, _centroids(obs, cand), cup.radius, self.wrench)
+        quality = np.clip(1.0 - dn.max_strain / cup.deformation_threshold, 0.0, 1.0)
+        return np.where(dn.ok, 0.5 + 0.4 * p + 0.1 * quality, 0.0)
+
+
+POLICIES = {"analytic": AnalyticPolicy, "baseline": BaselinePolicy, "dexnet": DexNetPolicy}
+
+
+def get_policy(name: str, **kw):
+    """A policy by name (``analytic``, ``baseline``, ``dexnet``)."""
+    if name not in POLICIES:
+        raise KeyError(f"unknown policy '{name}': choose one of {', '.join(POLICIES)}")
+    return POLICIES[name](**kw)
