@@ -112,7 +112,9 @@ def candidate_points(obs: Observation, cup: CupSpec, cfg: LayerConfig) -> np.nda
     return np.concatenate(out) if out else np.zeros(0, np.int64)
 
 
-def poses(obs: Observation, index: np.ndarray, radius: float, ground_tol: float = 0.005) -> Candidates:
+def poses(
+    obs: Observation, index: np.ndarray, radius: float, ground_tol: float = 0.005
+) -> Candidates:
     """The 6D pose of each candidate point: Darboux frame of its instance's normals within
     ``radius``; the approach is the negative outward normal direction."""
     ids = instance_ids(obs, ground_tol)
@@ -122,7 +124,11 @@ def poses(obs: Observation, index: np.ndarray, radius: float, ground_tol: float 
         pick = index[ids[index] == oid]
         pts, nrm = obs.points[own].astype(np.float64), obs.normals[own].astype(np.float64)
         rot = darboux_frames(
-            pts, nrm, obs.points[pick].astype(np.float64), obs.normals[pick].astype(np.float64), radius
+            pts,
+            nrm,
+            obs.points[pick].astype(np.float64),
+            obs.normals[pick].astype(np.float64),
+            radius,
         )
         parts_i.append(pick)
         parts_g.append(Grasps(np.full(len(pick), oid), obs.points[pick], rot))
@@ -131,15 +137,13 @@ def poses(obs: Observation, index: np.ndarray, radius: float, ground_tol: float 
     return Candidates(np.concatenate(parts_i), Grasps.concat(parts_g))
 
 
-def safety_margin(
-    obs: Observation, cand: Candidates, cup: CupSpec, cfg: LayerConfig
-) -> np.ndarray:
+def safety_margin(obs: Observation, cand: Candidates, cup: CupSpec, cfg: LayerConfig) -> np.ndarray:
     """int8 (M,) KEPT / ON_GROUND / NEAR_NEIGHBOUR.
 
     The cup (radius + margin, over its height) and the tool (tool radius + margin, over the
     tool length) are covered by balls along the approach axis; a candidate is dropped when
     ``margin_points`` or more points of another instance lie inside them. Without instance
-    masks only the ground test applies."""
+    masks the instances are Euclidean clusters, so touching objects are not told apart."""
     m = len(cand)
     out = np.zeros(m, np.int8)
     if m == 0:
@@ -147,9 +151,7 @@ def safety_margin(
     g = cand.grasps
     if obs.ground_z is not None:
         out[g.position[:, 2] < obs.ground_z + cfg.ground_tol] = ON_GROUND
-    if not obs.has_instances:
-        return out
-    ids = instance_ids(obs, cfg.ground_tol)
+    ids = instance_ids(obs, cfg.ground_tol)  # masks, or Euclidean clusters without them
     a = g.approach
     r_cup, r_tool = cup.radius + cfg.margin, cup.tool_radius + cfg.margin
     s_cup = np.linspace(0.0, cup.height, max(2, int(np.ceil(cup.height / (r_cup / 2))) + 1))
@@ -182,7 +184,11 @@ def rank(grasps: Grasps, scores: np.ndarray, nms_radius: float) -> tuple[np.ndar
     for i in order:
         oid = int(grasps.object_id[i])
         mine = by_obj.setdefault(oid, [])
-        if mine and np.min(np.linalg.norm(grasps.position[mine] - grasps.position[i], axis=1)) < nms_radius:
+        if (
+            mine
+            and np.min(np.linalg.norm(grasps.position[mine] - grasps.position[i], axis=1))
+            < nms_radius
+        ):
             continue
         mine.append(int(i))
         kept.append(int(i))
@@ -204,9 +210,15 @@ def predict(
     why = safety_margin(obs, cand, cup, cfg)
     kept = cand.subset(why == KEPT)
     t2 = time.perf_counter()
-    scores = np.asarray(policy.score(obs, kept, cup), np.float32) if len(kept) else np.zeros(0, np.float32)
+    scores = (
+        np.asarray(policy.score(obs, kept, cup), np.float32)
+        if len(kept)
+        else np.zeros(0, np.float32)
+    )
     if scores.shape != (len(kept),):
-        raise ValueError(f"policy {policy.name} returned {scores.shape} scores for {len(kept)} candidates")
+        raise ValueError(
+            f"policy {policy.name} returned {scores.shape} scores for {len(kept)} candidates"
+        )
     t3 = time.perf_counter()
     good = scores >= cfg.min_score
     kept, scores = kept.subset(good), scores[good]
@@ -219,7 +231,9 @@ def predict(
         kept.index[order],
         n_best,
         policy.name,
-        timings=dict(sample_pose=t1 - t0, margin=t2 - t1, score=t3 - t2, rank=t4 - t3, total=t4 - t0),
+        timings=dict(
+            sample_pose=t1 - t0, margin=t2 - t1, score=t3 - t2, rank=t4 - t3, total=t4 - t0
+        ),
         counts=dict(
             points=len(obs),
             candidates=len(cand),

@@ -82,9 +82,7 @@ def make_observation(
         )
     check_metres(pts[ok], "observed cloud")
     inst = (
-        np.full(n, -1, np.int32)
-        if instance is None
-        else np.asarray(instance, np.int32).reshape(-1)
+        np.full(n, -1, np.int32) if instance is None else np.asarray(instance, np.int32).reshape(-1)
     )
     if len(inst) != n:
         raise ObservationError(f"instance ids ({len(inst)}) do not match points ({n})")

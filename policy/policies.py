@@ -20,20 +20,21 @@ from sim.suction.cup import CupSpec
 
 
 def _centroids(obs: Observation, cand: Candidates) -> np.ndarray:
-    """(M,3) centroid of each candidate's instance as observed (a centre-of-mass estimate)."""
+    """(M,3) centre-of-mass estimate of each candidate's instance: the centre of the bounding
+    box of its observed points. Less biased by a partial view than their mean, which leans
+    towards the densely seen surfaces facing the camera."""
     ids = instance_ids(obs)
     out = np.zeros((len(cand), 3))
     for oid in np.unique(cand.grasps.object_id):
-        out[cand.grasps.object_id == oid] = obs.points[ids == oid].mean(axis=0)
+        p = obs.points[ids == oid]
+        out[cand.grasps.object_id == oid] = 0.5 * (p.min(axis=0) + p.max(axis=0))
     return out
 
 
-def _off_axis(cand: Candidates, com: np.ndarray) -> np.ndarray:
-    """(M,) distance (m) of the centre of mass from the approach line: the lever arm of the
-    object's weight about the cup when lifted vertically."""
-    d = com - cand.grasps.position
-    a = cand.grasps.approach
-    return np.linalg.norm(d - np.sum(d * a, axis=1, keepdims=True) * a, axis=1)
+def _lever(cand: Candidates, com: np.ndarray) -> np.ndarray:
+    """(M,) horizontal distance (m) from the contact to the centre of mass: the lever arm of
+    the object's weight about the cup, whatever the approach direction."""
+    return np.linalg.norm((com - cand.grasps.position)[:, :2], axis=1)
 
 
 @dataclass
@@ -41,7 +42,7 @@ class AnalyticPolicy:
     """Object-aware candidates, Q_collision and the 960-ray Sim-Suction seal model on the
     observed surface. A candidate that fails either check scores 0; one that passes scores
     in [0.5, 1]: higher for a smaller seal strain and a shorter lever arm of the object's
-    weight (the observed centroid's distance from the approach line; the dynamics the
+    weight (the observed centroid's horizontal distance from the contact; the dynamics the
     dataset checks in simulation cannot be run on a cloud without masses)."""
 
     name: str = "analytic"
@@ -57,7 +58,7 @@ class AnalyticPolicy:
         ss = seal.simsuction_seal(geom, g, cup)
         ok &= ss.ok
         quality = np.clip(1.0 - ss.max_strain / cup.deformation_threshold, 0.0, 1.0)
-        lever = 1.0 / (1.0 + _off_axis(cand, _centroids(obs, cand)) / self.lever_scale)
+        lever = 1.0 / (1.0 + _lever(cand, _centroids(obs, cand)) / self.lever_scale)
         base = 1.0 - self.strain_weight - self.lever_weight
         return np.where(ok, base + self.strain_weight * quality + self.lever_weight * lever, 0.0)
 

@@ -27,13 +27,29 @@ from sim.cloud import backproject
 from sim.suction.geometry import SceneGeometry
 
 
-def instance_ids(obs: Observation, ground_tol: float = 0.004) -> np.ndarray:
-    """Per-point ids for the geometry: the masks when present, else ground / one object."""
+def instance_ids(obs: Observation, ground_tol: float = 0.004, eps: float = 0.006) -> np.ndarray:
+    """Per-point ids: the masks when present; else the points above the support plane are
+    split into Euclidean clusters (open3d's DBSCAN, ``eps`` m; touching objects merge),
+    computed once per observation."""
     if obs.has_instances:
         return np.maximum(obs.instance, 0)
-    if obs.ground_z is None:
-        return np.ones(len(obs), np.int32)
-    return np.where(obs.points[:, 2] > obs.ground_z + ground_tol, 1, 0).astype(np.int32)
+    cached = obs.meta.get("_clusters")
+    if cached is not None:
+        return cached
+    above = (
+        np.ones(len(obs), bool)
+        if obs.ground_z is None
+        else obs.points[:, 2] > obs.ground_z + ground_tol
+    )
+    ids = np.zeros(len(obs), np.int32)
+    if above.any():
+        import open3d as o3d
+
+        pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(obs.points[above].astype(np.float64)))
+        lab = np.asarray(pc.cluster_dbscan(eps=eps, min_points=8, print_progress=False))
+        ids[above] = np.where(lab >= 0, lab + 1, 0)  # noise points count as background
+    obs.meta["_clusters"] = ids
+    return ids
 
 
 def range_image_mesh(
@@ -84,10 +100,11 @@ def range_image_mesh(
 
 
 def surfel_mesh(
-    points: np.ndarray, normals: np.ndarray, ids: np.ndarray, scale: float = 0.75
+    points: np.ndarray, normals: np.ndarray, ids: np.ndarray, scale: float = 1.5
 ) -> dict[int, trimesh.Trimesh]:
     """Square surfels (two triangles each) in every point's tangent plane, half-size
-    ``scale`` times the mean distance to the 4 nearest neighbours."""
+    ``scale`` times the mean distance to the 4 nearest neighbours (large enough to close the
+    gaps of an irregular cloud; larger ones add steps on curved surfaces)."""
     tree = cKDTree(points)
     dist, _ = tree.query(points, k=5)
     half = scale * dist[:, 1:].mean(axis=1)
@@ -97,7 +114,10 @@ def surfel_mesh(
     u /= np.linalg.norm(u, axis=1, keepdims=True)
     v = np.cross(n, u)
     corners = np.stack(
-        [points + half[:, None] * (sx * u + sy * v) for sx, sy in ((-1, -1), (1, -1), (1, 1), (-1, 1))],
+        [
+            points + half[:, None] * (sx * u + sy * v)
+            for sx, sy in ((-1, -1), (1, -1), (1, 1), (-1, 1))
+        ],
         axis=1,
     )  # (N,4,3)
     out = {}
@@ -119,7 +139,12 @@ def observed_geometry(obs: Observation, step: int = 1) -> SceneGeometry:
         if seg is None and obs.ground_z is not None:
             meshes = _split_ground(meshes, obs.ground_z)
     else:
-        meshes = surfel_mesh(obs.points, obs.normals, instance_ids(obs))
+        ids = instance_ids(obs)
+        if not obs.has_instances and obs.ground_z is not None:
+            # unclustered noise above the plane is still a surface to collide with
+            ids = np.where((ids == 0) & (obs.points[:, 2] > obs.ground_z + 0.004), -1, ids)
+            ids = np.where(ids == -1, ids.max() + 1, ids)
+        meshes = surfel_mesh(obs.points, obs.normals, ids)
     return SceneGeometry(meshes, solid=False, ground_z=obs.ground_z)
 
 

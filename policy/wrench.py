@@ -56,12 +56,18 @@ def resists(wrench: np.ndarray, radius: float, mu, vacuum: float, kappa: float) 
     )
 
 
-def gravity_wrench(rotation: np.ndarray, position: np.ndarray, com: np.ndarray, mass: float, g=GRAVITY):
-    """(..., 6) the object's weight as a wrench about the contact, in the contact frame."""
+def gravity_wrench(
+    rotation: np.ndarray, position: np.ndarray, com: np.ndarray, mass: float, g=GRAVITY
+):
+    """(..., 6) the object's weight as a wrench about the contact, in the contact frame
+    (z = approach, x = major, y = minor: the grasp's columns [approach, major, minor]
+    reordered to [major, minor, approach], still right-handed)."""
     f = mass * np.broadcast_to(g, np.shape(com))
     tau = np.cross(com - position, f)
-    rt = np.swapaxes(rotation, -1, -2)
-    return np.concatenate([np.einsum("...ij,...j->...i", rt, f), np.einsum("...ij,...j->...i", rt, tau)], -1)
+    rt = np.swapaxes(np.asarray(rotation)[..., [1, 2, 0]], -1, -2)
+    return np.concatenate(
+        [np.einsum("...ij,...j->...i", rt, f), np.einsum("...ij,...j->...i", rt, tau)], -1
+    )
 
 
 def _small_rotations(rng: np.random.Generator, n: int, std: float) -> np.ndarray:

@@ -1,0 +1,216 @@
+"""The paper's online evaluation (Sec. VI-A, Table IV).
+
+For every scene and view: run each policy, keep the predictions scoring >= 0.2, sort them by
+score, take the top-1, top-1%, top-5% and top-10%, and check each kept grasp with the
+physics oracle in the TRUE scene: Q_collision and the Sim-Suction seal on the exact meshes,
+then a D6 lift in the scene rebuilt from its settled state (not the pre-annotated
+candidates: a policy proposes poses nobody annotated). Precision = oracle positives /
+kept predictions, averaged over frames. A frame where a policy keeps no prediction counts
+as precision 0 for it.
+"""
+
+from __future__ import annotations
+
+import csv
+import logging
+import math
+import time
+import warnings
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from policy.layer import LayerConfig, predict
+from policy.observation import observation_from_scene
+from policy.policies import get_policy
+from sim.errors import SceneDirError
+from sim.grasp import Grasps
+from sim.scene_dir import read_scene
+from sim.suction import seal
+from sim.suction.collision_check import collision_check
+from sim.suction.cup import CupSpec, load_cup
+from sim.suction.dynamics import DynamicsTester, LiftConfig
+from sim.suction.geometry import SceneGeometry
+
+log = logging.getLogger(__name__)
+
+CUTS = (("top-1", None), ("top-1%", 0.01), ("top-5%", 0.05), ("top-10%", 0.10))
+
+
+@dataclass(frozen=True)
+class EvalConfig:
+    policies: tuple[str, ...] = ("analytic", "baseline", "dexnet")
+    views: str = "single"  #: "single": saved views one by one; "fused": the fused cloud
+    max_views: int = 1  #: saved views per scene used in single-view mode
+    min_score: float = 0.2  #: the paper's threshold on predictions
+    dynamics: bool = True  #: include the lift in the oracle (Q = collision x seal x dynamics)
+    layer: LayerConfig = field(default_factory=LayerConfig)
+    lift: LiftConfig = field(default_factory=LiftConfig)
+
+
+def cut_sizes(n: int) -> dict[str, int]:
+    """How many of ``n`` sorted predictions each cut keeps (at least one when n > 0)."""
+    out = {}
+    for name, frac in CUTS:
+        out[name] = min(n, 1) if frac is None else (0 if n == 0 else max(1, math.ceil(frac * n)))
+    return out
+
+
+class Oracle:
+    """Q_collision x Q_seal x Q_dynamics of arbitrary grasps in one recorded scene."""
+
+    def __init__(self, scene_path: Path, cup: CupSpec, dynamics: bool, lift: LiftConfig):
+        self.rec = read_scene(scene_path)
+        self.geom = SceneGeometry.from_record(self.rec)
+        self.cup = cup
+        self.tester = None
+        if dynamics:
+            from sim.rebuild import physics_from_record
+
+            rebuilt = physics_from_record(self.rec)
+            self._rebuilt = rebuilt  # keeps the scene alive
+            self.tester = DynamicsTester(rebuilt.scene, rebuilt.bodies, cup, lift)
+
+    def check(self, grasps: Grasps) -> np.ndarray:
+        ok = collision_check(self.geom, grasps, self.cup).ok
+        ok &= seal.simsuction_seal(self.geom, grasps, self.cup).ok
+        known = np.isin(grasps.object_id, [o["id"] for o in self.rec.objects])
+        ok &= known
+        if self.tester is not None and ok.any():
+            ok &= self.tester.run(grasps, ok).ok
+        return ok
+
+
+def _frames(rec, cfg: EvalConfig) -> list[int | None]:
+    if cfg.views == "fused":
+        return [None]
+    if cfg.views != "single":
+        raise ValueError(f"views must be 'single' or 'fused', not '{cfg.views}'")
+    n = len(rec.view_paths())
+    if n == 0:
+        raise SceneDirError(f"{rec.path}: no saved views for single-view evaluation")
+    return list(range(min(n, cfg.max_views)))
+
+
+def scene_dirs(root: Path) -> list[Path]:
+    root = Path(root)
+    if (root / "scene.json").is_file():
+        return [root]
+    dirs = sorted(p for p in root.glob("scene_*") if (p / "scene.json").is_file())
+    if not dirs:
+        raise SceneDirError(f"{root}: no scene directories (scene_*/scene.json) to evaluate")
+    return dirs
+
+
+def evaluate(
+    data: dict[str, Path],
+    cfg: EvalConfig = EvalConfig(),
+    cup: CupSpec | None = None,
+    progress: bool = True,
+) -> dict:
+    """Precision per (set, policy, cut), averaged over frames; plus timings and counts."""
+    warnings.filterwarnings("ignore")
+    cup = cup or load_cup()
+    policies = {name: get_policy(name) for name in cfg.policies}
+    layer = LayerConfig(**{**asdict(cfg.layer), "min_score": cfg.min_score})
+    per_frame: list[dict] = []
+    jobs = [(set_name, d) for set_name, root in data.items() for d in scene_dirs(root)]
+    from rich.progress import Progress
+
+    with Progress(disable=not progress, transient=True) as bar:
+        task = bar.add_task("frames", total=len(jobs))
+        for set_name, d in jobs:
+            oracle = Oracle(d, cup, cfg.dynamics, cfg.lift)
+            for v in _frames(oracle.rec, cfg):
+                obs = observation_from_scene(d, v)
+                for name, pol in policies.items():
+                    t = time.perf_counter()
+                    pred = predict(obs, pol, cup, layer)
+                    t_pred = time.perf_counter() - t
+                    order = np.lexsort((np.arange(len(pred)), -pred.scores.astype(np.float64)))
+                    sizes = cut_sizes(len(order))
+                    n_max = max(sizes.values()) if sizes else 0
+                    ok = (
+                        oracle.check(pred.grasps.subset(order[:n_max]))
+                        if n_max
+                        else np.zeros(0, bool)
+                    )
+                    row = dict(
+                        set=set_name,
+                        scene=d.name,
+                        view="fused" if v is None else v,
+                        policy=name,
+                        predictions=len(order),
+                        decision_s=t_pred,
+                    )
+                    for cut, k in sizes.items():
+                        row[cut] = float(ok[:k].mean()) if k else 0.0
+                    per_frame.append(row)
+            bar.advance(task)
+    return summarise(per_frame, cfg)
+
+
+def summarise(per_frame: list[dict], cfg: EvalConfig) -> dict:
+    table: dict = {}
+    for row in per_frame:
+        cell = table.setdefault(row["set"], {}).setdefault(row["policy"], {"frames": 0})
+        cell["frames"] += 1
+        for cut, _ in CUTS:
+            cell.setdefault(cut, []).append(row[cut])
+        cell.setdefault("decision_s", []).append(row["decision_s"])
+    for pols in table.values():
+        for cell in pols.values():
+            for cut, _ in CUTS:
+                cell[cut] = float(np.mean(cell[cut]))
+            cell["decision_s"] = float(np.median(cell["decision_s"]))
+    return dict(config=_jsonable(asdict(cfg)), table=table, frames=per_frame)
+
+
+def _jsonable(x):
+    if isinstance(x, dict):
+        return {k: _jsonable(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_jsonable(v) for v in x]
+    return x
+
+
+def format_table(res: dict) -> str:
+    """The paper's Table IV layout: one row per policy, top-k precision per object set."""
+    sets = list(res["table"])
+    cuts = [c for c, _ in CUTS]
+    head = (
+        "| policy | "
+        + " | ".join(f"{s} {c}" for s in sets for c in cuts)
+        + " | frames | s/decision |"
+    )
+    sep = "|---" * (2 + len(sets) * len(cuts) + 1) + "|"
+    lines = [head, sep]
+    policies = list(dict.fromkeys(p for s in sets for p in res["table"][s]))
+    for p in policies:
+        cells = []
+        for s in sets:
+            c = res["table"][s].get(p)
+            cells += ["n/a"] * len(cuts) if c is None else [f"{100 * c[k]:.1f}%" for k in cuts]
+        first = res["table"][sets[0]].get(p, {})
+        lines.append(
+            f"| {p} | "
+            + " | ".join(cells)
+            + f" | {first.get('frames', 0)} | {first.get('decision_s', float('nan')):.2f} |"
+        )
+    return "\n".join(lines)
+
+
+def write_csv(res: dict, path: Path) -> None:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    with open(tmp, "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["set", "policy", *(c for c, _ in CUTS), "frames", "decision_s"])
+        for s, pols in res["table"].items():
+            for p, c in pols.items():
+                w.writerow(
+                    [s, p, *(f"{c[k]:.4f}" for k, _ in CUTS), c["frames"], f"{c['decision_s']:.3f}"]
+                )
+    tmp.replace(path)
