@@ -45,7 +45,9 @@ def instance_ids(obs: Observation, ground_tol: float = 0.004, eps: float = 0.006
     if above.any():
         import open3d as o3d
 
-        pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(obs.points[above].astype(np.float64)))
+        pc = o3d.geometry.PointCloud(
+            o3d.utility.Vector3dVector(obs.points[above].astype(np.float64))
+        )
         lab = np.asarray(pc.cluster_dbscan(eps=eps, min_points=8, print_progress=False))
         ids[above] = np.where(lab >= 0, lab + 1, 0)  # noise points count as background
     obs.meta["_clusters"] = ids

@@ -15,7 +15,6 @@ from sim.grasp import Grasps
 from sim.suction.cup import CupSpec
 from sim.suction.geometry import SceneGeometry
 
-
 # failure reasons (int8 codes stored with every candidate), the first one found in this order
 OK, HITS_GROUND, HITS_OTHER, HITS_TARGET, INSIDE_SOLID = 0, 1, 2, 3, 4
 REASONS = {

@@ -100,7 +100,6 @@ def test_closed_form_wrench_resistance_matches_the_qp():
 
 def test_weight_under_the_cup_is_resisted_and_an_offset_one_is_not():
     from policy.wrench import gravity_wrench
-
     from sim.grasp import frame_from_approach
 
     rot = frame_from_approach(np.array([[0.0, 0.0, -1.0]]))[0]

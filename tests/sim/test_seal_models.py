@@ -7,8 +7,8 @@ import pytest
 import trimesh
 
 from sim.grasp import Grasps, frame_from_approach
-from sim.suction import seal
 from sim.suction import collision_check as cc
+from sim.suction import seal
 from sim.suction.collision_check import q_collision
 from sim.suction.cup import load_cup
 from sim.suction.geometry import SceneGeometry
