@@ -67,7 +67,9 @@ class AnalyticPolicy:
 class BaselinePolicy:
     """The paper's normal-variance baseline: the variance of the normals within a 1.5 cm ball
     (ground points removed with the instance masks); flat is good. Score = 1 - variance,
-    variance = 1 - |mean normal|^2 in [0, 1]."""
+    variance = 1 - |mean normal|^2 in [0, 1]. Noise-free simulated normals make every flat
+    patch score exactly 1, so ties go to the ball holding more points (the interior of a
+    face rather than a sliver at its silhouette): a 1e-3 tie-break, not a new criterion."""
 
     name: str = "baseline"
     radius: float = 0.015
@@ -78,11 +80,13 @@ class BaselinePolicy:
         tree = cKDTree(pts)
         nb = tree.query_ball_point(cand.grasps.position, self.radius)
         out = np.zeros(len(cand))
+        support = np.array([len(idx) for idx in nb], float)
         for i, idx in enumerate(nb):
             if idx:
                 mean = nrm[idx].mean(axis=0)
                 out[i] = float(mean @ mean)  # 1 - variance
-        return out
+        tie = 1e-3 * (1.0 - support / max(support.max(), 1.0))
+        return np.clip(out - tie, 0.0, 1.0)
 
 
 @dataclass
