@@ -136,6 +136,35 @@ def estimate_normals(
     return n.astype(np.float32)
 
 
+def normals_from_depth(depth: np.ndarray, K: np.ndarray, cam_to_world: np.ndarray, max_jump: float = 0.01) -> np.ndarray:
+    """(H,W,3) world-frame normals of an organised depth image: the cross product of the
+    back-projected neighbours' central differences, facing the camera; zero where a
+    neighbour is missing or across a depth jump (the policy layer then drops the point)."""
+    from sim.cloud import backproject
+
+    h, w = depth.shape
+    pts, valid = backproject(depth, K, cam_to_world)
+    p = pts.reshape(h, w, 3).astype(np.float64)
+    ok = valid.reshape(h, w)
+    n = np.zeros((h, w, 3))
+    dx = p[1:-1, 2:] - p[1:-1, :-2]
+    dy = p[2:, 1:-1] - p[:-2, 1:-1]
+    c = np.cross(dx, dy)
+    z = depth.astype(np.float64)
+    good = ok[1:-1, 2:] & ok[1:-1, :-2] & ok[2:, 1:-1] & ok[:-2, 1:-1] & ok[1:-1, 1:-1]
+    jump = np.maximum(
+        np.abs(z[1:-1, 2:] - z[1:-1, :-2]), np.abs(z[2:, 1:-1] - z[:-2, 1:-1])
+    )
+    good &= jump < max_jump
+    norm = np.linalg.norm(c, axis=2)
+    good &= norm > 0
+    c = c / np.maximum(norm, 1e-12)[..., None]
+    to_cam = cam_to_world[:3, 3] - p[1:-1, 1:-1]
+    c[np.sum(c * to_cam, axis=2) < 0] *= -1
+    n[1:-1, 1:-1] = np.where(good[..., None], c, 0.0)
+    return n.astype(np.float32)
+
+
 def observation_from_view(view, voxel: float = 0.002, crop: np.ndarray | None = None, **kw):
     """A single-view observation from a :class:`sim.camera.View` (rendered or real)."""
     c = view_cloud(view, crop=crop)

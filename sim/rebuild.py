@@ -59,25 +59,36 @@ def _rgba(color: str) -> tuple[float, float, float, float]:
     return (0.6, 0.6, 0.6, 1.0) if c is None else tuple(c)
 
 
-def physics_from_record(rec, timestep: float | None = None) -> RebuiltScene:
-    """A SAPIEN scene with the record's objects at their settled poses, masses as recorded."""
+def physics_from_record(
+    rec, timestep: float | None = None, scene: sapien.Scene | None = None
+) -> RebuiltScene:
+    """A SAPIEN scene with the record's objects at their settled poses, masses as recorded
+    (into ``scene`` if given, e.g. one with a table instead of the ground)."""
     gen = rec.meta.get("generator", {}).get("clutter", {})
-    scene = new_scene(timestep or float(gen.get("timestep", 1.0 / 240.0)))
+    if scene is None:
+        scene = new_scene(timestep or float(gen.get("timestep", 1.0 / 240.0)))
     if rec.meta.get("bin"):
         add_bin(scene, BinSpec(**rec.meta["bin"]))
+    items = [
+        (int(o["id"]), spec_from_record(rec, o), o["pose_wxyz_xyz"], o) for o in rec.objects
+    ]
+    return place_objects(scene, items)
+
+
+def place_objects(scene: sapien.Scene, items) -> RebuiltScene:
+    """Build ``items`` = [(id, spec, pose_wxyz_xyz, record dict with mass, density,
+    friction)] as dynamic bodies at the given poses, masses as recorded."""
     bodies, specs = {}, {}
-    for obj in rec.objects:
-        spec = spec_from_record(rec, obj)
-        q, p = np.array(obj["pose_wxyz_xyz"][:4]), np.array(obj["pose_wxyz_xyz"][4:])
+    for oid, spec, pose, obj in items:
+        q, p = np.array(pose[:4], float), np.array(pose[4:], float)
         density = float(obj.get("density") or 500.0)
-        ent = build_object(
-            scene, spec, sapien.Pose(p, q), density, float(obj["friction"]), f"obj_{obj['id']}"
-        )
+        ent = build_object(scene, spec, sapien.Pose(p, q), density, float(obj["friction"]), f"obj_{oid}")
         body = ent.find_component_by_type(sapien.physx.PhysxRigidDynamicComponent)
-        if abs(float(body.mass) - float(obj["mass"])) > 1e-6 * max(1.0, float(obj["mass"])):
-            inertia = np.asarray(body.inertia, np.float32) * (float(obj["mass"]) / body.mass)
-            body.set_mass(float(obj["mass"]))
+        mass = float(obj["mass"])
+        if abs(float(body.mass) - mass) > 1e-6 * max(1.0, mass):
+            inertia = np.asarray(body.inertia, np.float32) * (mass / body.mass)
+            body.set_mass(mass)
             body.set_inertia(inertia)
-        bodies[int(obj["id"])] = ent
-        specs[int(obj["id"])] = spec
+        bodies[oid] = ent
+        specs[oid] = spec
     return RebuiltScene(scene, bodies, specs)

@@ -28,8 +28,11 @@ class BinSpec:
     wall: float = 0.01  #: wall and floor thickness (m)
 
 
-def new_scene(timestep: float = 1.0 / 240.0, ground_friction: float = 0.5) -> sapien.Scene:
-    """A physics + render scene with a ground plane at z = 0 and simple lighting."""
+def new_scene(
+    timestep: float = 1.0 / 240.0, ground_friction: float = 0.5, ground_z: float | None = 0.0
+) -> sapien.Scene:
+    """A physics + render scene with a ground plane at ``ground_z`` (None: none) and simple
+    lighting."""
     try:
         scene = sapien.Scene()
     except RuntimeError as e:
@@ -42,9 +45,12 @@ def new_scene(timestep: float = 1.0 / 240.0, ground_friction: float = 0.5) -> sa
         raise
     scene.set_timestep(timestep)
     mat = physx.PhysxMaterial(ground_friction, ground_friction, 0.0)
-    scene.add_ground(
-        0.0, material=mat, render_material=srender.RenderMaterial(base_color=[0.55, 0.55, 0.5, 1])
-    )
+    if ground_z is not None:
+        scene.add_ground(
+            ground_z,
+            material=mat,
+            render_material=srender.RenderMaterial(base_color=[0.55, 0.55, 0.5, 1]),
+        )
     scene.set_ambient_light([0.35, 0.35, 0.35])
     scene.add_directional_light([0.3, 0.2, -1.0], [0.9, 0.9, 0.85], shadow=False)
     scene.add_point_light([0.0, 0.0, 1.6], [0.6, 0.6, 0.6], shadow=False)

@@ -82,6 +82,66 @@ class DynamicsResult:
     rise: np.ndarray  #: float32 (M,), how far the object's attachment point rose (m)
 
 
+class SuctionJoint:
+    """A sealed cup: a D6 drive between the cup body and an object at the contact, with the
+    cup's stiffness, damping, force and torque limits and bend cone, and the seal-break test.
+    The dataset's dynamics check and the robot twin share it, so they share the physics."""
+
+    def __init__(
+        self,
+        scene: sapien.Scene,
+        cup_entity: sapien.Entity,
+        obj: sapien.Entity,
+        contact: sapien.Pose,
+        cup: CupSpec,
+        lift: LiftConfig = LiftConfig(),
+    ):
+        self.obj, self.cup_entity, self.cup, self.lift = obj, cup_entity, cup, lift
+        dt = scene.get_timestep()
+        self.in_obj = obj.pose.inv() * contact
+        self.in_cup = cup_entity.pose.inv() * contact
+        body = obj.find_component_by_type(sapien.physx.PhysxRigidDynamicComponent)
+        body.wake_up()
+        self.drive = scene.create_drive(cup_entity, self.in_cup, obj, self.in_obj)
+        f_imp, t_imp = cup.force_limit * dt, cup.torque_limit * dt
+        for setter in (
+            self.drive.set_drive_property_x,
+            self.drive.set_drive_property_y,
+            self.drive.set_drive_property_z,
+        ):
+            setter(cup.stiffness, cup.damping, f_imp)
+        k_rot = cup.torque_limit / max(cup.bend_angle, 1e-3)
+        self.drive.set_drive_property_slerp(k_rot, k_rot * 0.05, t_imp)
+        self.drive.set_limit_cone(cup.bend_angle, cup.bend_angle)
+        self.max_stretch = lift.break_stretch * cup.force_limit / cup.stiffness
+        self.attached = True
+
+    def attachment(self) -> sapien.Pose:
+        """World pose of the contact frame on the object."""
+        return self.obj.pose * self.in_obj
+
+    def check(self) -> int:
+        """OK while sealed; BROKE_FORCE / BROKE_BEND (and the drive removed) once it breaks."""
+        if not self.attached:
+            return BROKE_FORCE
+        attach = self.attachment()
+        cup_frame = self.cup_entity.pose * self.in_cup
+        stretch = float(np.linalg.norm(attach.p - cup_frame.p))
+        rel = cup_frame.inv() * attach
+        angle = 2 * np.arccos(np.clip(abs(rel.q[0]), 0, 1))
+        if stretch > self.max_stretch or angle > self.cup.bend_angle + self.lift.bend_margin:
+            self.release()
+            return BROKE_FORCE if stretch > self.max_stretch else BROKE_BEND
+        return OK
+
+    def release(self) -> None:
+        if self.attached:
+            self.obj.remove_component(self.drive)
+            body = self.obj.find_component_by_type(sapien.physx.PhysxRigidDynamicComponent)
+            body.wake_up()
+            self.attached = False
+
+
 class DynamicsTester:
     """Runs lift trials in a settled SAPIEN scene. ``bodies`` maps object id -> entity."""
 
@@ -118,42 +178,19 @@ class DynamicsTester:
         self._cup.set_pose(contact)
         self._cup_body.set_kinematic_target(contact)
         obj = self.bodies[object_id]
-        body = obj.find_component_by_type(sapien.physx.PhysxRigidDynamicComponent)
-        body.wake_up()
-        in_obj = obj.pose.inv() * contact
-        drive = self.scene.create_drive(self._cup, sapien.Pose(), obj, in_obj)
-        f_imp, t_imp = cup.force_limit * self.dt, cup.torque_limit * self.dt
-        for setter in (
-            drive.set_drive_property_x,
-            drive.set_drive_property_y,
-            drive.set_drive_property_z,
-        ):
-            setter(cup.stiffness, cup.damping, f_imp)
-        k_rot = cup.torque_limit / max(cup.bend_angle, 1e-3)
-        drive.set_drive_property_slerp(k_rot, k_rot * 0.05, t_imp)
-        drive.set_limit_cone(cup.bend_angle, cup.bend_angle)
-        max_stretch = lim.break_stretch * cup.force_limit / cup.stiffness
-        start = (obj.pose * in_obj).p.copy()
+        joint = SuctionJoint(self.scene, self._cup, obj, contact, cup, lim)
+        start = joint.attachment().p.copy()
         reason = OK
-        broken = False
         for dz in self.profile:
             target = sapien.Pose(contact.p + np.array([0, 0, dz]), q)
             self._cup_body.set_kinematic_target(target)
             self.scene.step()
-            if broken:
-                continue
-            attach = obj.pose * in_obj
-            stretch = float(np.linalg.norm(attach.p - self._cup.pose.p))
-            rel = self._cup.pose.inv() * attach
-            angle = 2 * np.arccos(np.clip(abs(rel.q[0]), 0, 1))
-            if stretch > max_stretch or angle > cup.bend_angle + lim.bend_margin:
-                reason = BROKE_FORCE if stretch > max_stretch else BROKE_BEND
-                obj.remove_component(drive)
-                broken = True
+            reason = joint.check()
+            if reason != OK:
                 break
-        rise = float((obj.pose * in_obj).p[2] - start[2])
-        if not broken:
-            obj.remove_component(drive)
+        rise = float(joint.attachment().p[2] - start[2])
+        if reason == OK:
+            joint.release()
             if rise < lim.rise_fraction * lim.height:
                 reason = NOT_LIFTED
         return reason == OK, reason, rise

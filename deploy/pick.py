@@ -1,0 +1,281 @@
+"""The pick loops: observe, segment, score, filter, rank, plan, execute, verify, place.
+
+``pick_all`` clears every object matching the prompt; ``pick`` takes only the matching
+ones and, while none is visible, clears the others to uncover them (the paper's search).
+The grasp source is a policy name and the masks a segmenter name, so the learned policy
+and the text-prompt segmenter plug in without changing this loop.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from deploy.planner import PickPlan, PlanConfig, Planner, PlanFailure
+from deploy.types import AttemptRecord, JointTrajectory, RobotObservation
+from policy.layer import LayerConfig, predict
+from policy.observation import ObservationError, make_observation, normals_from_depth
+from policy.policies import get_policy
+from sim.camera import View
+from sim.cloud import view_cloud
+from sim.suction.cup import CupSpec
+
+log = logging.getLogger(__name__)
+
+
+class TwinSegmenter:
+    """Instance masks from the twin's renderer; prompt matching on the objects' names,
+    colours and categories ("all objects" / "everything" / "" match everything)."""
+
+    name = "twin"
+
+    def __init__(self, catalogue: dict[int, dict]):
+        self.catalogue = catalogue  #: id -> {name, color, category}
+
+    def matches(self, prompt: str) -> set[int]:
+        p = prompt.strip().lower()
+        if p in ("", "all", "all objects", "everything", "objects", "anything"):
+            return set(self.catalogue)
+        words = [w for w in p.replace(",", " ").split() if w not in ("the", "a", "an", "all", "objects")]
+        out = set()
+        for oid, o in self.catalogue.items():
+            text = f"{o['name']} {o['color']} {o['category']}".lower()
+            if all(w.rstrip("s") in text for w in words):
+                out.add(oid)
+        return out
+
+    def segment(self, obs: RobotObservation) -> np.ndarray:
+        if obs.seg is None:
+            raise ValueError("the twin segmenter needs the renderer's masks (obs.seg)")
+        return obs.seg
+
+
+@dataclass(frozen=True)
+class PickConfig:
+    policy: str = "analytic"
+    prompt: str = "all objects"
+    max_attempts: int | None = None  #: default: 2 x objects + 3
+    top_k: int = 25  #: ranked grasps tried for planning before giving up on an observation
+    min_points: int = 60  #: an instance with fewer visible points is not a target
+    lift_check: float = 0.05  #: m the held object must have risen
+    layer: LayerConfig = field(default_factory=lambda: LayerConfig(min_score=0.2))
+    plan: PlanConfig = field(default_factory=PlanConfig)
+    search: bool = False  #: clear non-matching objects while no target is visible
+
+
+@dataclass
+class RunResult:
+    attempts: list[AttemptRecord]
+    cleared: bool
+    remaining: list[int]
+    total_objects: int
+    seconds: float
+
+    @property
+    def successes(self) -> int:
+        return sum(a.success for a in self.attempts)
+
+
+def workspace_crop(robot) -> np.ndarray:
+    h = robot.cfg.table_half
+    return np.array([[-h, -h, -0.01], [h, h, 0.6]])
+
+
+def self_filter(obs: RobotObservation, planner: Planner, margin: float = 0.02) -> np.ndarray:
+    """The depth image with the robot's own arm removed: pixels whose point lies within the
+    arm's collision spheres (plus ``margin``) at the observed joint state get depth 0."""
+    from sim.cloud import backproject
+
+    pts, valid = backproject(obs.depth, obs.K, obs.cam_to_world)
+    c, r = planner.sphere_centres(np.asarray(obs.joint_positions, float)[None])
+    c, r = c[0], r[0] + margin
+    lo, hi = (c - r[:, None]).min(axis=0), (c + r[:, None]).max(axis=0)
+    near = valid & np.all((pts >= lo) & (pts <= hi), axis=1)
+    idx = np.nonzero(near)[0]
+    d2 = ((pts[idx, None, :] - c[None]) ** 2).sum(axis=2)
+    mine = (d2 < (r**2)[None]).any(axis=1)
+    depth = obs.depth.copy().reshape(-1)
+    depth[idx[mine]] = 0.0
+    return depth.reshape(obs.depth.shape)
+
+
+def to_policy_observation(obs: RobotObservation, seg: np.ndarray, crop: np.ndarray, planner: Planner | None = None):
+    """The policy's view of an observation: normals from the depth image, the robot's own
+    arm filtered out, cropped to the workspace."""
+    from policy.observation import observation_from_view
+
+    depth = obs.depth if planner is None else self_filter(obs, planner)
+    normals = normals_from_depth(depth, obs.K, obs.cam_to_world)
+    view = View(obs.rgb, depth, seg, normals, obs.K, obs.cam_to_world)
+    return observation_from_view(view, crop=crop)
+
+
+def pick_all(
+    robot,
+    cup: CupSpec,
+    cfg: PickConfig = PickConfig(),
+    segmenter=None,
+    on_attempt: Callable[[AttemptRecord], None] | None = None,
+) -> RunResult:
+    """Repeat attempts until no target is visible or the attempts run out."""
+    t_run = time.perf_counter()
+    segmenter = segmenter or TwinSegmenter(
+        {oid: dict(name=o.name, color=o.color, category=o.category) for oid, o in robot.objects.items()}
+    )
+    targets = segmenter.matches(cfg.prompt)
+    if not targets:
+        raise ValueError(f"nothing in the scene matches the prompt '{cfg.prompt}'")
+    policy = get_policy(cfg.policy)
+    planner = Planner(robot.kinematics, robot.limits, cfg.plan)
+    crop = workspace_crop(robot)
+    total = len(robot.objects)
+    max_attempts = cfg.max_attempts or 2 * total + 3
+    attempts: list[AttemptRecord] = []
+    picked: set[int] = set()
+    cleared = False
+    while len(attempts) < max_attempts:
+        rec = attempt(robot, cup, cfg, policy, planner, segmenter, targets, crop, len(attempts))
+        if rec is None:  # nothing left to pick
+            cleared = True
+            break
+        attempts.append(rec)
+        if rec.success:
+            picked.add(rec.object_id)
+        if on_attempt:
+            on_attempt(rec)
+        if rec.reason == "no grasp":
+            break
+    remaining = [o for o in robot.on_table() if o in targets] if hasattr(robot, "on_table") else []
+    if hasattr(robot, "on_table"):
+        cleared = not remaining
+    return RunResult(attempts, cleared, remaining, total, time.perf_counter() - t_run)
+
+
+def _empty_traj(names) -> JointTrajectory:
+    z = np.zeros((0, len(names)))
+    return JointTrajectory(list(names), np.zeros(0), z, z, z)
+
+
+def attempt(robot, cup, cfg, policy, planner, segmenter, targets, crop, index) -> AttemptRecord | None:
+    """One attempt; None when no target instance is visible any more."""
+    timings: dict[str, float] = {}
+    t = time.perf_counter()
+    stamp = int(time.time() * 1e9)
+    obs = robot.observe()
+    tf = robot.tf() if hasattr(robot, "tf") else {}
+    timings["observe"] = time.perf_counter() - t
+    t = time.perf_counter()
+    seg = segmenter.segment(obs)
+    c = view_cloud(View(obs.rgb, obs.depth, seg, np.zeros((*obs.depth.shape, 3), np.float32), obs.K, obs.cam_to_world), crop=crop)
+    visible = {int(i) for i, n in zip(*np.unique(c.seg, return_counts=True), strict=True) if i > 0 and n >= cfg.min_points}
+    want = visible & targets
+    timings["segment"] = time.perf_counter() - t
+    if not want:
+        if cfg.search and visible:
+            want = visible  # uncover the target by clearing what hides it
+        else:
+            return None
+    t = time.perf_counter()
+    try:
+        pobs = to_policy_observation(obs, seg, crop, planner)
+        pred = predict(pobs, policy, cup, cfg.layer)
+    except ObservationError as e:
+        log.warning("observation unusable: %s", e)
+        return None
+    sel = np.isin(pred.grasps.object_id, list(want))
+    grasps, scores = pred.grasps.subset(sel), pred.scores[sel]
+    timings["infer"] = time.perf_counter() - t
+    base = dict(
+        index=index,
+        stamp_ns=stamp,
+        observation=obs,
+        cloud_points=pobs.points,
+        cloud_rgb=pobs.rgb,
+        candidate_positions=grasps.position,
+        candidate_rotations=grasps.rotation,
+        candidate_scores=scores,
+        candidate_objects=grasps.object_id,
+        tf=tf,
+        policy=cfg.policy,
+    )
+    if len(grasps) == 0:
+        return AttemptRecord(chosen=-1, planned=None, executed=None, vacuum=[], success=False, reason="no grasp", object_id=-1, timings=timings, **base)
+    t = time.perf_counter()
+    q_now = robot.joint_positions()
+    plan, chosen, why = None, -1, []
+    for i in range(min(cfg.top_k, len(grasps))):
+        oid = int(grasps.object_id[i])
+        mask = pobs.instance == oid
+        res = planner.plan_pick(q_now, robot.home, grasps.position[i], grasps.rotation[i], pobs.points, mask, np.array(robot.cfg.drop_xyz))
+        if isinstance(res, PickPlan):
+            plan, chosen = res, i
+            break
+        why.append(res.reason)
+    timings["plan"] = time.perf_counter() - t
+    if plan is None:
+        return AttemptRecord(chosen=-1, planned=None, executed=None, vacuum=[], success=False, reason=f"plan failed ({why[0] if why else 'no candidates'})", object_id=-1, timings=timings, **base)
+    timings["plan_chosen"] = plan.seconds
+    oid = int(grasps.object_id[chosen])
+    t = time.perf_counter()
+    n_vac = len(getattr(robot, "vacuum_log", []))
+    executed, success, reason = [], False, "ok"
+    ex = robot.execute(plan.segments["transit"])
+    executed.append(ex.executed)
+    if not ex.completed:
+        reason = f"transit: {ex.reason}"
+    else:
+        robot.set_vacuum(True)
+        ex = robot.execute(plan.segments["approach"])
+        executed.append(ex.executed)
+        sealed = robot.vacuum_sealed()
+        start_z = _object_z(robot, oid)
+        ex2 = robot.execute(plan.segments["lift"])
+        executed.append(ex2.executed)
+        if not sealed:
+            reason = "no seal"
+        elif not robot.vacuum_sealed():
+            reason = "seal broke during the lift"
+        elif start_z is not None and _object_z(robot, oid) - start_z < cfg.lift_check:
+            reason = "object did not rise"
+        else:
+            ex3 = robot.execute(plan.segments["place"])
+            executed.append(ex3.executed)
+            held = robot.vacuum_sealed()
+            robot.set_vacuum(False)
+            if not held:
+                reason = "dropped on the way to the box"
+            else:
+                success = True
+        if robot.vacuum_on if hasattr(robot, "vacuum_on") else True:
+            robot.set_vacuum(False)
+        back = planner.segment(robot.joint_positions(), robot.home)
+        executed.append(robot.execute(back).executed)
+    timings["execute"] = time.perf_counter() - t
+    planned = JointTrajectory.concat(list(plan.segments.values()))
+    executed_all = JointTrajectory.concat([e for e in executed if len(e)]) if any(len(e) for e in executed) else _empty_traj(robot.joint_names)
+    vac = list(getattr(robot, "vacuum_log", [])[n_vac:])
+    obj = robot.objects.get(oid) if hasattr(robot, "objects") else None
+    return AttemptRecord(
+        chosen=chosen,
+        planned=planned,
+        executed=executed_all,
+        vacuum=vac,
+        success=success,
+        reason=reason,
+        object_id=oid,
+        object_name=obj.name if obj else "",
+        level=str(robot.cfg.level) if hasattr(robot, "cfg") else "",
+        scene=f"seed {robot.cfg.seed}" if hasattr(robot, "cfg") else "",
+        timings=timings,
+        **base,
+    )
+
+
+def _object_z(robot, oid: int) -> float | None:
+    if hasattr(robot, "object_positions"):
+        return float(robot.object_positions()[oid][2])
+    return None

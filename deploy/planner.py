@@ -1,0 +1,246 @@
+"""Pick planning: IK for the key poses, straight approach and lift, jerk-limited
+time-optimal segments from ruckig, and collision checks of the arm against the observed
+cloud and the table.
+
+A pick is five segments, each a ruckig state-to-state trajectory (free ruckig has no
+offline intermediate waypoints, so segments are chained at rest):
+transit to the pre-grasp (``pregrasp`` m back along the approach), straight approach to the
+contact (pressing ``press`` m in), straight lift (``lift`` m up), transit to the drop
+point, and back home after the release. Straight segments are joint-interpolated between
+IK solutions seeded one from the other; the tip's deviation from the line is checked and
+the segment subdivided where it exceeds ``line_tol``.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+from ruckig import InputParameter, Result, Ruckig, Trajectory
+from scipy.spatial import cKDTree
+
+from deploy.kinematics import FetchKinematics
+from deploy.limits import RobotLimits
+from deploy.types import JointTrajectory
+
+#: link -> (sphere offsets along the link's x axis (m), radius (m)); a coarse Fetch arm
+#: model for collision checks against the cloud (links' origins sit on the joint axes)
+ARM_SPHERES = {
+    "shoulder_lift_link": ([0.05, 0.12, 0.19], 0.065),
+    "upperarm_roll_link": ([0.0, 0.07, 0.13], 0.06),
+    "elbow_flex_link": ([0.05, 0.12, 0.19], 0.06),
+    "forearm_roll_link": ([0.0, 0.06, 0.12], 0.055),
+    "wrist_flex_link": ([0.03, 0.09], 0.05),
+    "wrist_roll_link": ([0.0], 0.045),
+    "gripper_link": ([0.02, 0.05, 0.08, 0.11], 0.022),
+}
+
+
+@dataclass(frozen=True)
+class PlanConfig:
+    pregrasp: float = 0.10  #: m back from the contact along the approach
+    press: float = 0.004  #: m pressed into the surface to seal
+    lift: float = 0.15  #: m straight up after sealing
+    via_height: float = 0.15  #: m above the pre-grasp for the transit's via point
+    line_tol: float = 0.004  #: m of tip deviation allowed on straight segments
+    slow: float = 0.25  #: velocity scale on the straight segments
+    dt: float = 1.0 / 60.0  #: s between trajectory samples
+    clearance: float = 0.01  #: m between arm spheres and cloud points
+    table_z: float = 0.0  #: height of the support surface (m)
+    table_half: float = 0.45  #: m, half size of the (square, centred) support surface
+    ik_seeds: int = 48
+    seed: int = 0
+
+
+@dataclass
+class PickPlan:
+    segments: dict[str, JointTrajectory]  #: transit, approach, lift, place, home
+    key_q: dict[str, np.ndarray]
+    seconds: float
+    ik_seconds: float = 0.0
+    ruckig_seconds: float = 0.0
+    check_seconds: float = 0.0
+
+
+@dataclass
+class PlanFailure:
+    reason: str
+    seconds: float
+    details: dict = field(default_factory=dict)
+
+
+class Planner:
+    def __init__(self, kin: FetchKinematics, limits: RobotLimits, cfg: PlanConfig = PlanConfig()):
+        self.kin, self.limits, self.cfg = kin, limits, cfg
+        self.otg = Ruckig(8)
+        rng = np.random.default_rng(cfg.seed)
+        self._random_seeds = rng.uniform(limits.lower, limits.upper, (cfg.ik_seeds, 8))
+        self._random_seeds[:, 0] = rng.uniform(0.15, limits.upper[0], cfg.ik_seeds)
+        self._good: list[np.ndarray] = []  # solutions found before: good seeds for the next
+
+    # ------------------------------------------------------------------ pieces
+    def seeds(self, *first: np.ndarray) -> np.ndarray:
+        s = [np.asarray(f, float) for f in first if f is not None] + self._good[-16:]
+        return np.concatenate([np.array(s).reshape(-1, 8), self._random_seeds])
+
+    def solve(self, position, approach, *first, local: bool = False) -> np.ndarray | None:
+        """IK from the given seeds first; ``local``: only from them (stay on their branch,
+        as a straight segment must)."""
+        seeds = np.array(first, float).reshape(-1, 8) if local else self.seeds(*first)
+        r = self.kin.ik(position, approach, seeds)
+        if r.q is not None:
+            self._good.append(r.q)
+        return r.q
+
+    def segment(self, q0: np.ndarray, q1: np.ndarray, scale: float = 1.0) -> JointTrajectory:
+        """Jerk-limited time-optimal rest-to-rest motion q0 -> q1 (ruckig), sampled at dt."""
+        lim = self.limits
+        inp = InputParameter(8)
+        inp.current_position = list(map(float, q0))
+        inp.current_velocity = [0.0] * 8
+        inp.current_acceleration = [0.0] * 8
+        inp.target_position = list(map(float, q1))
+        inp.target_velocity = [0.0] * 8
+        inp.target_acceleration = [0.0] * 8
+        inp.max_velocity = list(map(float, lim.velocity * scale))
+        inp.max_acceleration = list(map(float, lim.acceleration * max(scale, 0.5)))
+        inp.max_jerk = list(map(float, lim.jerk))
+        traj = Trajectory(8)
+        res = self.otg.calculate(inp, traj)
+        if res not in (Result.Working, Result.Finished):
+            raise RuntimeError(f"ruckig could not plan the segment: {res}")
+        n = max(2, int(np.ceil(traj.duration / self.cfg.dt)) + 1)
+        ts = np.linspace(0.0, traj.duration, n)
+        p, v, a = np.zeros((n, 8)), np.zeros((n, 8)), np.zeros((n, 8))
+        for i, t in enumerate(ts):
+            p[i], v[i], a[i] = traj.at_time(float(t))
+        return JointTrajectory(list(lim.names), ts, p, v, a)
+
+    def line_ok(self, q0: np.ndarray, q1: np.ndarray, p0: np.ndarray, p1: np.ndarray) -> bool:
+        """The tip stays within line_tol of the segment p0 -> p1 when joints interpolate."""
+        s = np.linspace(0, 1, 9)[:, None]
+        tips = self.kin.fk(q0 + s * (q1 - q0))[:, :3, 3]
+        d = p1 - p0
+        u = np.clip(((tips - p0) @ d) / max(d @ d, 1e-12), 0, 1)
+        dev = np.linalg.norm(tips - (p0 + u[:, None] * d), axis=1)
+        return bool(dev.max() <= self.cfg.line_tol)
+
+    def straight(self, q0, p0, p1, approach, depth: int = 2) -> list[np.ndarray] | None:
+        """Joint waypoints from q0 (at p0) to p1 keeping the tip on the line."""
+        q1 = self.solve(p1, approach, q0, local=True)
+        if q1 is None:
+            return None
+        if self.line_ok(q0, q1, p0, p1):
+            return [q1]
+        if depth == 0:
+            return None
+        mid = 0.5 * (p0 + p1)
+        a = self.straight(q0, p0, mid, approach, depth - 1)
+        if a is None:
+            return None
+        b = self.straight(a[-1], mid, p1, approach, depth - 1)
+        return None if b is None else a + b
+
+    def sphere_centres(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(S,3) world centres and (S,) radii of the arm's collision spheres at q (N,8)."""
+        poses = self.kin.link_poses(q)
+        cs, rs = [], []
+        for link, (offs, r) in ARM_SPHERES.items():
+            m = poses[link]
+            for o in offs:
+                cs.append(m[:, :3, 3] + o * m[:, :3, 0])
+                rs.append(np.full(len(q), r))
+        return np.stack(cs, axis=1), np.stack(rs, axis=1)
+
+    def collides(
+        self, traj: JointTrajectory, tree: cKDTree | None, skip_tool: bool = False
+    ) -> str | None:
+        """Why the arm along ``traj`` hits the cloud or the table, or None."""
+        q = traj.positions[:: max(1, len(traj) // 25)]
+        c, r = self.sphere_centres(q)
+        names = [ln for ln, (offs, _) in ARM_SPHERES.items() for _ in offs]
+        keep = np.array([not (skip_tool and n in ("gripper_link", "wrist_roll_link")) for n in names])
+        c, r = c[:, keep], r[:, keep]
+        kept_names = [n for n, k in zip(names, keep, strict=True) if k]
+        # sphere vs the table slab (|x|, |y| < table_half, z in [table_z - 0.04, table_z])
+        h = self.cfg.table_half
+        lo = np.array([-h, -h, self.cfg.table_z - 0.04])
+        hi = np.array([h, h, self.cfg.table_z])
+        closest = np.clip(c, lo, hi)
+        below = np.linalg.norm(c - closest, axis=-1) < r - 0.002
+        if below.any():
+            return f"{kept_names[np.argwhere(below)[0][1]]} would hit the table"
+        if tree is not None:
+            flat_c, flat_r = c.reshape(-1, 3), r.reshape(-1)
+            d, _ = tree.query(flat_c, k=1)
+            hit = d < flat_r + self.cfg.clearance
+            if hit.any():
+                return f"{kept_names[np.argwhere(hit)[0][0] % len(kept_names)]} would hit the scene"
+        return None
+
+    # ------------------------------------------------------------------ a whole pick
+    def plan_pick(
+        self,
+        q_now: np.ndarray,
+        q_home: np.ndarray,
+        position: np.ndarray,
+        rotation: np.ndarray,
+        cloud: np.ndarray | None,
+        target_mask: np.ndarray | None,
+        drop: np.ndarray,
+    ) -> PickPlan | PlanFailure:
+        """The five segments of one pick, or why it cannot be planned."""
+        t0 = time.perf_counter()
+        cfg = self.cfg
+        p = np.asarray(position, float)
+        a = np.asarray(rotation, float)[:, 0]
+        p_pre, p_contact = p - cfg.pregrasp * a, p + cfg.press * a
+        p_lift = p_contact + np.array([0.0, 0.0, cfg.lift])
+        q_pre = self.solve(p_pre, a, q_now, q_home)
+        if q_pre is None:
+            return PlanFailure("pre-grasp unreachable (no IK solution)", time.perf_counter() - t0)
+        # a via point above the pre-grasp keeps the transit clear of the table and the pile
+        q_via = self.solve(p_pre + np.array([0.0, 0.0, cfg.via_height]), a, q_pre)
+        if q_via is None:
+            return PlanFailure("via point above the pre-grasp unreachable", time.perf_counter() - t0)
+        approach = self.straight(q_pre, p_pre, p_contact, a)
+        if approach is None:
+            return PlanFailure("straight approach unreachable", time.perf_counter() - t0)
+        lift = self.straight(approach[-1], p_contact, p_lift, a)
+        if lift is None:
+            return PlanFailure("straight lift unreachable", time.perf_counter() - t0)
+        q_drop = self.solve(np.asarray(drop, float), np.array([0.0, 0.0, -1.0]), lift[-1], q_home)
+        if q_drop is None:
+            return PlanFailure("drop point unreachable", time.perf_counter() - t0)
+        t_ik = time.perf_counter() - t0
+        chain = lambda qs, scale: JointTrajectory.concat(  # noqa: E731
+            [self.segment(x, y, scale) for x, y in zip(qs[:-1], qs[1:], strict=True)]
+        )
+        segs = {
+            "transit": JointTrajectory.concat([self.segment(q_now, q_via), self.segment(q_via, q_pre)]),
+            "approach": chain([q_pre, *approach], cfg.slow),
+            "lift": chain([approach[-1], *lift], cfg.slow),
+            "place": self.segment(lift[-1], q_drop),
+            "home": self.segment(q_drop, q_home),
+        }
+        t_rk = time.perf_counter() - t0 - t_ik
+        tree_all = tree_other = None
+        if cloud is not None and len(cloud):
+            tree_all = cKDTree(cloud)
+            other = cloud if target_mask is None else cloud[~target_mask]
+            # near the contact the cup and tool touch the target by design
+            near = np.linalg.norm(other - p, axis=1) < 0.03
+            tree_other = cKDTree(other[~near]) if (~near).any() else None
+        for name, tree, skip in (
+            ("transit", tree_all, False),
+            ("approach", tree_other, True),
+            ("lift", tree_other, True),
+            ("place", tree_other, False),
+        ):
+            why = self.collides(segs[name], tree, skip)
+            if why:
+                return PlanFailure(f"{name}: {why}", time.perf_counter() - t0)
+        t_chk = time.perf_counter() - t0 - t_ik - t_rk
+        key = dict(pre=q_pre, contact=approach[-1], lift=lift[-1], drop=q_drop)
+        return PickPlan(segs, key, time.perf_counter() - t0, t_ik, t_rk, t_chk)

@@ -1,0 +1,385 @@
+"""``SimFetch``: the SAPIEN twin of the suction Fetch, a :class:`deploy.types.Robot`.
+
+World: a floor, a table whose top is the world's z = 0 (the clutter generator's ground),
+the settled clutter (on the table, or in a bin on it), a drop box on the floor beside the
+table, and the Fetch with the 1.5 cm bellows cup (:mod:`deploy.fetch_model`) standing on
+the floor in front of the table. The head camera renders with the PrimeSense Carmine 1.09
+intrinsics from the URDF's optical frame.
+
+Arm and torso follow trajectories through stiff joint drives with gravity compensation, so
+contacts push back. The vacuum: when it is on and the cup lip touches an object, the
+Sim-Suction seal model decides (on the exact meshes at their current poses) whether a seal
+forms; a sealed object hangs on the D6 suction joint with the cup's limits and drops when
+they are exceeded (:class:`sim.suction.dynamics.SuctionJoint`, the dataset's physics).
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from dataclasses import asdict, dataclass, field
+
+import numpy as np
+import sapien
+import sapien.physx as physx
+import sapien.render as srender
+import trimesh
+
+from deploy.fetch_model import (
+    ARM_JOINTS,
+    CAMERA_FRAME,
+    HEAD_JOINTS,
+    TIP_LINK,
+    suction_fetch,
+)
+from deploy.kinematics import FetchKinematics
+from deploy.limits import LimitError, RobotLimits, check_trajectory, load_limits
+from deploy.types import ExecResult, JointTrajectory, RobotObservation, VacuumEvent
+from sim.camera import CARMINE_109, CameraIntrinsics, Renderer
+from sim.clutter import ClutterConfig, generate_clutter
+from sim.grasp import Grasps
+from sim.objects.library import load_library
+from sim.rebuild import place_objects
+from sim.suction import seal
+from sim.suction.cup import CupSpec, load_cup
+from sim.suction.dynamics import OK, SuctionJoint
+from sim.suction.geometry import SceneGeometry
+from sim.transforms import pose_to_matrix
+from sim.world import BinSpec, add_bin, new_scene
+
+log = logging.getLogger(__name__)
+
+#: the Fetch tuck pose (torso, arm): the arm folded beside the body, out of the camera's view
+TUCK = np.array([0.38, 1.32, 1.40, -0.20, 1.72, 0.0, 1.66, 0.0])
+
+
+@dataclass(frozen=True)
+class TwinConfig:
+    """A twin scene: the clutter, the table and where the robot stands."""
+
+    seed: int = 0
+    num_objects: int = 10
+    level: str = "1"  #: object difficulty "1", "2", "3" or "mix"
+    use_bin: bool | None = None  #: None: a bin for levels 2, 3 and mix (as in the paper)
+    objects: str = "procedural"
+    workspace_half: float = 0.25  #: m; clutter beyond is removed (the arm's reach)
+    table_height: float = 0.72  #: m
+    table_half: float = 0.45  #: m, square table top
+    base_xy: tuple[float, float] = (-0.58, 0.0)  #: robot base on the floor, facing +x
+    drop_xyz: tuple[float, float, float] = (-0.25, -0.58, 0.25)  #: release point over the box
+    home_xyz: tuple[float, float, float] = (-0.35, -0.42, 0.40)  #: cup tip at rest, out of view
+    timestep: float = 1.0 / 240.0
+    camera: CameraIntrinsics = CARMINE_109
+    record_every: int = 4  #: physics steps between recorded joint states (60 Hz)
+
+    @property
+    def bin(self) -> bool:
+        return self.level in ("2", "3", "mix") if self.use_bin is None else self.use_bin
+
+
+@dataclass
+class TwinObject:
+    id: int
+    name: str
+    category: str
+    color: str
+    level: int
+    entity: sapien.Entity
+    mesh: trimesh.Trimesh = field(repr=False)
+
+
+class SimFetch:
+    """The twin (see the module doc). ``joint_names`` are the planned joints."""
+
+    def __init__(self, cfg: TwinConfig = TwinConfig(), cup: CupSpec | None = None):
+        self.cfg, self.cup = cfg, cup or load_cup()
+        self.model = suction_fetch(self.cup)
+        self.joint_names = list(ARM_JOINTS)
+        self.limits: RobotLimits = load_limits(self.model.urdf, ARM_JOINTS)
+        t0 = time.perf_counter()
+        clutter = self._make_clutter()
+        self.scene = new_scene(cfg.timestep, ground_z=-cfg.table_height)
+        self._add_table()
+        self._add_drop_box()
+        if cfg.bin:
+            add_bin(self.scene, clutter.config.bin)
+        items = [
+            (o.id, o.spec, [*o.quat_wxyz, *o.position], dict(mass=o.mass, density=o.density, friction=o.friction))
+            for o in clutter.objects
+        ]
+        built = place_objects(self.scene, items)
+        self.objects = {
+            o.id: TwinObject(o.id, o.spec.name, o.spec.category, o.spec.color, o.spec.level, built.bodies[o.id], o.spec.mesh)
+            for o in clutter.objects
+        }
+        self.removed = clutter.removed
+        self.bin_spec = asdict(clutter.config.bin) if cfg.bin else None
+        self._load_robot()
+        self.kinematics = FetchKinematics(self.model, self.base_pose, self.limits.bounds)
+        self.home = self._home_pose()
+        q = np.asarray(self.robot.get_qpos()).copy()
+        q[self._arm_idx] = self.home
+        self.robot.set_qpos(q)
+        self._target = q.copy()
+        self._apply_targets(q, np.zeros_like(q))
+        self.renderer = Renderer(self.scene, cfg.camera)
+        self._id_map = {o.entity.per_scene_id: oid for oid, o in self.objects.items()}
+        self._by_entity = {o.entity.per_scene_id: oid for oid, o in self.objects.items()}
+        self.vacuum_on = False
+        self.joint: SuctionJoint | None = None
+        self.held: int | None = None
+        self.vacuum_log: list[VacuumEvent] = []
+        self._stop = threading.Event()
+        self.sim_time = 0.0
+        for _ in range(round(0.3 / cfg.timestep)):  # let the arm reach its pose, objects rest
+            self._step()
+        self.start_positions = self.object_positions()
+        self.setup_seconds = time.perf_counter() - t0
+
+    # ----------------------------------------------------------------- world building
+    def _make_clutter(self):
+        cfg = self.cfg
+        lib = load_library(cfg.objects, seed=0)
+        cc = ClutterConfig(
+            seed=cfg.seed,
+            num_objects=cfg.num_objects,
+            level=cfg.level,
+            use_bin=cfg.bin,
+            workspace_half=cfg.workspace_half,
+            drop_low=(-0.08, -0.08, 0.5),
+            drop_high=(0.08, 0.08, 0.8),
+            timestep=cfg.timestep,
+        )
+        return generate_clutter(lib, cc)
+
+    def _add_table(self) -> None:
+        b = self.scene.create_actor_builder()
+        h = self.cfg.table_half
+        mat = physx.PhysxMaterial(0.5, 0.5, 0.0)
+        b.add_box_collision(sapien.Pose([0, 0, -0.02]), [h, h, 0.02], material=mat)
+        b.add_box_visual(sapien.Pose([0, 0, -0.02]), [h, h, 0.02], material=srender.RenderMaterial(base_color=[0.55, 0.55, 0.5, 1]))
+        for sx in (-1, 1):  # legs, clear of the robot's base
+            for sy in (-1, 1):
+                p = [sx * (h - 0.03), sy * (h - 0.03), -self.cfg.table_height / 2 - 0.02]
+                b.add_box_visual(sapien.Pose(p), [0.02, 0.02, self.cfg.table_height / 2 - 0.02], material=srender.RenderMaterial(base_color=[0.3, 0.25, 0.2, 1]))
+        b.build_static(name="table")
+
+    def _add_drop_box(self) -> None:
+        x, y, _ = self.cfg.drop_xyz
+        b = self.scene.create_actor_builder()
+        spec = BinSpec(inner_x=0.3, inner_y=0.3, height=0.25, wall=0.01)
+        from sim.world import bin_boxes
+
+        z0 = -self.cfg.table_height
+        rmat = srender.RenderMaterial(base_color=[0.2, 0.35, 0.6, 1])
+        for c, half in bin_boxes(spec):
+            b.add_box_collision(sapien.Pose([c[0] + x, c[1] + y, c[2] + z0]), half)
+            b.add_box_visual(sapien.Pose([c[0] + x, c[1] + y, c[2] + z0]), half, material=rmat)
+        b.build_static(name="drop_box")
+
+    def _load_robot(self) -> None:
+        loader = self.scene.create_urdf_loader()
+        loader.fix_root_link = True
+        self.robot = loader.load(str(self.model.urdf))
+        bx, by = self.cfg.base_xy
+        self.base_pose = pose_to_matrix(np.array([1.0, 0, 0, 0]), np.array([bx, by, -self.cfg.table_height]))
+        self.robot.set_root_pose(sapien.Pose([bx, by, -self.cfg.table_height]))
+        for link in self.robot.get_links():  # no self-collision; the world still collides
+            for shape in link.get_collision_shapes():
+                g = shape.get_collision_groups()
+                shape.set_collision_groups([g[0], g[1], g[2] | (1 << 30), g[3]])
+        self._joints = {j.name: j for j in self.robot.get_active_joints()}
+        self._active = [j.name for j in self.robot.get_active_joints()]
+        self._arm_idx = [self._active.index(n) for n in ARM_JOINTS]
+        self._head_idx = [self._active.index(n) for n in HEAD_JOINTS]
+        for n, j in self._joints.items():
+            k = 2e5 if n == "torso_lift_joint" else 5e3
+            j.set_drive_properties(k, k / 10, 1e6, "force")
+        self._links = {ln.name: ln for ln in self.robot.get_links()}
+        self.tip = self._links[TIP_LINK]
+        q = np.zeros(len(self._active))
+        q[self._arm_idx] = TUCK
+        q[self._head_idx] = self._look_at_table(TUCK[0])
+        self.robot.set_qpos(q)
+        self._target = q.copy()
+        self._apply_targets(q, np.zeros_like(q))
+
+    def _home_pose(self) -> np.ndarray:
+        """The arm at rest beside the table, above its top and out of the camera's view."""
+        rng = np.random.default_rng(0)
+        seeds = np.concatenate([TUCK[None], rng.uniform(self.limits.lower, self.limits.upper, (64, 8))])
+        seeds[:, 0] = TUCK[0]
+        r = self.kinematics.ik(np.array(self.cfg.home_xyz), np.array([0.0, 0.0, -1.0]), seeds)
+        if r.q is None:
+            raise RuntimeError(f"the home pose {self.cfg.home_xyz} is out of the arm's reach")
+        return r.q
+
+    def _look_at_table(self, torso: float) -> np.ndarray:
+        """Head pan / tilt aiming the camera's optical axis at the workspace centre."""
+        best, best_err = np.zeros(2), np.inf
+        q = np.zeros(len(self._active))
+        q[self._arm_idx] = TUCK
+        q[self._active.index("torso_lift_joint")] = torso
+        for tilt in np.linspace(0.3, 1.2, 46):
+            q[self._head_idx] = [0.0, tilt]
+            self.robot.set_qpos(q)
+            cam = self._links[CAMERA_FRAME].entity_pose
+            m = cam.to_transformation_matrix()
+            d = np.array([0.0, 0.0, 0.02]) - m[:3, 3]
+            err = np.arccos(np.clip(d @ m[:3, 2] / np.linalg.norm(d), -1, 1))
+            if err < best_err:
+                best, best_err = np.array([0.0, tilt]), err
+        return best
+
+    # ----------------------------------------------------------------- control
+    def _apply_targets(self, q: np.ndarray, v: np.ndarray) -> None:
+        for i, n in enumerate(self._active):
+            self._joints[n].set_drive_target(float(q[i]))
+            self._joints[n].set_drive_velocity_target(float(v[i]))
+
+    def _step(self) -> None:
+        self.robot.set_qf(self.robot.compute_passive_force(True, True))
+        self.scene.step()
+        self.sim_time += self.cfg.timestep
+        if self.vacuum_on:
+            self._update_vacuum()
+
+    def joint_positions(self) -> np.ndarray:
+        return np.asarray(self.robot.get_qpos())[self._arm_idx].astype(float)
+
+    def execute(self, traj: JointTrajectory) -> ExecResult:
+        """Follow ``traj`` (refused before any motion if it breaks a limit)."""
+        try:
+            check_trajectory(traj, self.limits)
+        except LimitError as e:
+            empty = JointTrajectory(self.joint_names, np.zeros(0), np.zeros((0, 8)), np.zeros((0, 8)), np.zeros((0, 8)))
+            return ExecResult(empty, False, str(e))
+        if np.abs(traj.positions[0] - self.joint_positions()).max() > 0.05:
+            empty = JointTrajectory(self.joint_names, np.zeros(0), np.zeros((0, 8)), np.zeros((0, 8)), np.zeros((0, 8)))
+            return ExecResult(empty, False, "refused: the trajectory does not start at the current joint positions")
+        self._stop.clear()
+        dt = self.cfg.timestep
+        n = int(np.ceil(traj.duration / dt)) + 1
+        rec_t, rec_q, rec_v = [], [], []
+        t0 = self.sim_time
+        completed, reason = True, ""
+        for k in range(n):
+            if self._stop.is_set():
+                completed, reason = False, "stopped"
+                break
+            t = min(k * dt, traj.duration)
+            qd = np.array([np.interp(t, traj.times, traj.positions[:, i]) for i in range(8)])
+            vd = np.array([np.interp(t, traj.times, traj.velocities[:, i]) for i in range(8)])
+            self._target[self._arm_idx] = qd
+            vel = np.zeros_like(self._target)
+            vel[self._arm_idx] = vd
+            self._apply_targets(self._target, vel)
+            self._step()
+            if k % self.cfg.record_every == 0 or k == n - 1:
+                rec_t.append(self.sim_time - t0)
+                rec_q.append(self.joint_positions())
+                rec_v.append(np.asarray(self.robot.get_qvel())[self._arm_idx])
+        if not completed:  # hold where the arm is, at once
+            self._target[self._arm_idx] = self.joint_positions()
+            self._apply_targets(self._target, np.zeros_like(self._target))
+        else:
+            for _ in range(round(0.05 / dt)):  # let the drives settle on the final point
+                self._step()
+        q = np.array(rec_q).reshape(-1, 8)
+        v = np.array(rec_v).reshape(-1, 8)
+        times = np.array(rec_t)
+        acc = np.gradient(v, times, axis=0) if len(times) > 2 else np.zeros_like(v)
+        return ExecResult(JointTrajectory(self.joint_names, times, q, v, acc), completed, reason)
+
+    def stop(self) -> None:
+        """Halt at once: the running :meth:`execute` holds the current position and returns."""
+        self._stop.set()
+
+    # ----------------------------------------------------------------- vacuum
+    def set_vacuum(self, on: bool) -> None:
+        self.vacuum_on = bool(on)
+        if not on and self.joint is not None:
+            self.joint.release()
+            self.joint, self.held = None, None
+        elif on:
+            self._update_vacuum()
+        self.vacuum_log.append(VacuumEvent(self.sim_time, self.vacuum_on, self.vacuum_sealed()))
+
+    def vacuum_sealed(self) -> bool:
+        return self.joint is not None and self.joint.attached
+
+    def tip_pose(self) -> np.ndarray:
+        return self.tip.entity_pose.to_transformation_matrix()
+
+    def _update_vacuum(self) -> None:
+        if self.joint is not None:
+            if self.joint.check() != OK:
+                log.info("seal broke on object %s", self.held)
+                self.joint, self.held = None, None
+                self.vacuum_log.append(VacuumEvent(self.sim_time, True, False))
+            return
+        m = self.tip_pose()
+        a, p = m[:3, 0], m[:3, 3]
+        hit = self.scene.physx_system.raycast(
+            (p - 0.01 * a).astype(np.float32), a.astype(np.float32), 0.018
+        )
+        if hit is None or hit.component is None:
+            return
+        oid = self._by_entity.get(hit.component.entity.per_scene_id)
+        if oid is None:
+            return
+        if hit.distance - 0.01 > 0.004:  # the lip is not on the surface yet
+            return
+        contact = np.asarray(hit.position, float)
+        g = Grasps([oid], [contact], [m[:3, :3]])
+        if seal.simsuction_seal(self.geometry(), g, self.cup).ok[0]:
+            pose = sapien.Pose(contact, self.tip.entity_pose.q)
+            self.joint = SuctionJoint(self.scene, self.tip.entity, self.objects[oid].entity, pose, self.cup)
+            self.held = oid
+            self.vacuum_log.append(VacuumEvent(self.sim_time, True, True))
+
+    def geometry(self) -> SceneGeometry:
+        """Exact ray-casting geometry of the objects at their current poses."""
+        meshes = {}
+        for oid, o in self.objects.items():
+            t = o.entity.pose.to_transformation_matrix()
+            v = o.mesh.vertices @ t[:3, :3].T + t[:3, 3]
+            meshes[oid] = trimesh.Trimesh(v, o.mesh.faces, process=False)
+        return SceneGeometry(meshes, self.bin_spec)
+
+    # ----------------------------------------------------------------- sensing
+    def object_positions(self) -> dict[int, np.ndarray]:
+        return {oid: np.asarray(o.entity.pose.p, float) for oid, o in self.objects.items()}
+
+    def on_table(self) -> list[int]:
+        """Objects still in the workspace (on the table or in the bin)."""
+        h = self.cfg.table_half
+        return [
+            oid
+            for oid, p in self.object_positions().items()
+            if abs(p[0]) < h and abs(p[1]) < h and p[2] > -0.05
+        ]
+
+    def camera_pose(self) -> np.ndarray:
+        return self._links[CAMERA_FRAME].entity_pose.to_transformation_matrix()
+
+    def observe(self) -> RobotObservation:
+        view = self.renderer.render(self.cfg.camera, self.camera_pose(), self._id_map)
+        return RobotObservation(
+            view.rgb,
+            view.depth,
+            view.K,
+            view.cam_to_world,
+            list(self.joint_names),
+            self.joint_positions(),
+            int(self.sim_time * 1e9),
+            seg=view.seg,
+        )
+
+    def tf(self) -> dict[str, np.ndarray]:
+        return {
+            "base_link": self.base_pose.copy(),
+            CAMERA_FRAME: self.camera_pose(),
+            TIP_LINK: self.tip_pose(),
+        }
