@@ -42,9 +42,7 @@ def main() -> None:
         pol = get_policy(name)
         runs = [predict(obs, pol, cup, LayerConfig()) for _ in range(args.repeats)]
         med = {s: statistics.median(r.timings[s] for r in runs) for s in stages}
-        print(
-            f"{name:<10}" + "".join(f"{med[s]:>12.3f}s" for s in stages) + f"{len(runs[0]):>8d}"
-        )
+        print(f"{name:<10}" + "".join(f"{med[s]:>12.3f}s" for s in stages) + f"{len(runs[0]):>8d}")
     print(f"({args.repeats} repeats, medians; 2-core CPU)")
 
 

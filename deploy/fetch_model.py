@@ -35,7 +35,13 @@ ARM_JOINTS = [
     "wrist_roll_joint",
 ]
 HEAD_JOINTS = ["head_pan_joint", "head_tilt_joint"]
-_DROP_LINKS = {"root", "root_arm_1_link_1", "root_arm_1_link_2", "r_gripper_finger_link", "l_gripper_finger_link"}
+_DROP_LINKS = {
+    "root",
+    "root_arm_1_link_1",
+    "root_arm_1_link_2",
+    "r_gripper_finger_link",
+    "l_gripper_finger_link",
+}
 _DROP_JOINTS = {
     "root_x_axis_joint",
     "root_y_axis_joint",
@@ -81,7 +87,9 @@ def _link(robot: ET.Element, name: str, mass: float) -> ET.Element:
     inertial = ET.SubElement(link, "inertial")
     ET.SubElement(inertial, "origin", rpy="0 0 0", xyz="0 0 0")
     ET.SubElement(inertial, "mass", value=f"{mass}")
-    ET.SubElement(inertial, "inertia", ixx="1e-4", ixy="0", ixz="0", iyy="1e-4", iyz="0", izz="1e-4")
+    ET.SubElement(
+        inertial, "inertia", ixx="1e-4", ixy="0", ixz="0", iyy="1e-4", iyz="0", izz="1e-4"
+    )
     return link
 
 

@@ -61,9 +61,16 @@ def _chain(urdf_text: str, root: str, tip: str) -> list[_Joint]:
             t[:3, :3] = _rpy_matrix([float(v) for v in o.get("rpy", "0 0 0").split()])
             t[:3, 3] = [float(v) for v in o.get("xyz", "0 0 0").split()]
         ax = j.find("axis")
-        axis = np.array([float(v) for v in ax.get("xyz").split()]) if ax is not None else np.array([1.0, 0, 0])
+        axis = (
+            np.array([float(v) for v in ax.get("xyz").split()])
+            if ax is not None
+            else np.array([1.0, 0, 0])
+        )
         child = j.find("child").get("link")
-        by_child[child] = (j.find("parent").get("link"), _Joint(j.get("name"), child, t, axis, j.get("type")))
+        by_child[child] = (
+            j.find("parent").get("link"),
+            _Joint(j.get("name"), child, t, axis, j.get("type")),
+        )
     out, link = [], tip
     while link != root:
         if link not in by_child:
@@ -161,10 +168,13 @@ class FetchKinematics:
         ``approach``; among the converged seeds, the solution closest to the first seed."""
         p = np.asarray(position, float)
         a = np.asarray(approach, float) / np.linalg.norm(approach)
-        q = np.clip(np.atleast_2d(np.asarray(seeds, float)).copy(), self.limits[:, 0], self.limits[:, 1])
+        q = np.clip(
+            np.atleast_2d(np.asarray(seeds, float)).copy(), self.limits[:, 0], self.limits[:, 1]
+        )
         lam2 = damping**2 * np.eye(6)
         it, done = 0, np.zeros(len(q), bool)
-        for it in range(1, max_iter + 1):
+        while it < max_iter:
+            it += 1
             jac, tip = self.jacobian(q)
             e_p = p - tip[:, :3, 3]
             x = tip[:, :3, 0]

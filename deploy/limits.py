@@ -56,7 +56,9 @@ def load_limits(urdf: Path, names: list[str], yaml_path: Path | None = None) -> 
             acc.append(float(cfg["acceleration"][n]))
             jerk.append(float(cfg["jerk"][n]))
         except KeyError as e:
-            raise LimitError(f"{yaml_path or DEFAULT_LIMITS}: no acceleration/jerk limit for {e}") from e
+            raise LimitError(
+                f"{yaml_path or DEFAULT_LIMITS}: no acceleration/jerk limit for {e}"
+            ) from e
     vel = np.array(vel)
     return RobotLimits(
         tuple(names),
@@ -79,8 +81,18 @@ def check_trajectory(traj: JointTrajectory, limits: RobotLimits, tol: float = 1e
     checks = [
         ("position below the lower limit", p < limits.lower - tol, p, limits.lower),
         ("position above the upper limit", p > limits.upper + tol, p, limits.upper),
-        ("velocity over the limit", np.abs(v) > limits.hard_velocity * (1 + tol) + tol, v, limits.hard_velocity),
-        ("acceleration over the limit", np.abs(a) > limits.acceleration * (1 + 0.05) + tol, a, limits.acceleration),
+        (
+            "velocity over the limit",
+            np.abs(v) > limits.hard_velocity * (1 + tol) + tol,
+            v,
+            limits.hard_velocity,
+        ),
+        (
+            "acceleration over the limit",
+            np.abs(a) > limits.acceleration * (1 + 0.05) + tol,
+            a,
+            limits.acceleration,
+        ),
     ]
     if len(traj) > 2:
         dt = np.diff(traj.times)[:, None]

@@ -15,10 +15,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from deploy.planner import PickPlan, PlanConfig, Planner, PlanFailure
-from deploy.types import AttemptRecord, JointTrajectory, RobotObservation
+from deploy.planner import CollisionScene, PickPlan, PlanConfig, Planner
+from deploy.types import AttemptRecord, JointTrajectory, RobotObservation, VacuumEvent
 from policy.layer import LayerConfig, predict
-from policy.observation import ObservationError, make_observation, normals_from_depth
+from policy.observation import ObservationError, normals_from_depth
 from policy.policies import get_policy
 from sim.camera import View
 from sim.cloud import view_cloud
@@ -40,7 +40,9 @@ class TwinSegmenter:
         p = prompt.strip().lower()
         if p in ("", "all", "all objects", "everything", "objects", "anything"):
             return set(self.catalogue)
-        words = [w for w in p.replace(",", " ").split() if w not in ("the", "a", "an", "all", "objects")]
+        words = [
+            w for w in p.replace(",", " ").split() if w not in ("the", "a", "an", "all", "objects")
+        ]
         out = set()
         for oid, o in self.catalogue.items():
             text = f"{o['name']} {o['color']} {o['category']}".lower()
@@ -74,6 +76,7 @@ class RunResult:
     remaining: list[int]
     total_objects: int
     seconds: float
+    stopped: str = ""  #: why the run ended before the table was clear (e.g. nothing reachable)
 
     @property
     def successes(self) -> int:
@@ -103,7 +106,9 @@ def self_filter(obs: RobotObservation, planner: Planner, margin: float = 0.02) -
     return depth.reshape(obs.depth.shape)
 
 
-def to_policy_observation(obs: RobotObservation, seg: np.ndarray, crop: np.ndarray, planner: Planner | None = None):
+def to_policy_observation(
+    obs: RobotObservation, seg: np.ndarray, crop: np.ndarray, planner: Planner | None = None
+):
     """The policy's view of an observation: normals from the depth image, the robot's own
     arm filtered out, cropped to the workspace."""
     from policy.observation import observation_from_view
@@ -124,7 +129,10 @@ def pick_all(
     """Repeat attempts until no target is visible or the attempts run out."""
     t_run = time.perf_counter()
     segmenter = segmenter or TwinSegmenter(
-        {oid: dict(name=o.name, color=o.color, category=o.category) for oid, o in robot.objects.items()}
+        {
+            oid: dict(name=o.name, color=o.color, category=o.category)
+            for oid, o in robot.objects.items()
+        }
     )
     targets = segmenter.matches(cfg.prompt)
     if not targets:
@@ -137,22 +145,27 @@ def pick_all(
     attempts: list[AttemptRecord] = []
     picked: set[int] = set()
     cleared = False
+    stopped_reason = ""
     while len(attempts) < max_attempts:
         rec = attempt(robot, cup, cfg, policy, planner, segmenter, targets, crop, len(attempts))
         if rec is None:  # nothing left to pick
             cleared = True
+            break
+        if rec.planned is None:  # nothing moved: not an attempt; no visible target is reachable
+            log.warning("stopping: %s", rec.reason)
+            stopped_reason = rec.reason
             break
         attempts.append(rec)
         if rec.success:
             picked.add(rec.object_id)
         if on_attempt:
             on_attempt(rec)
-        if rec.reason == "no grasp":
-            break
     remaining = [o for o in robot.on_table() if o in targets] if hasattr(robot, "on_table") else []
     if hasattr(robot, "on_table"):
         cleared = not remaining
-    return RunResult(attempts, cleared, remaining, total, time.perf_counter() - t_run)
+    return RunResult(
+        attempts, cleared, remaining, total, time.perf_counter() - t_run, stopped_reason
+    )
 
 
 def _empty_traj(names) -> JointTrajectory:
@@ -160,7 +173,9 @@ def _empty_traj(names) -> JointTrajectory:
     return JointTrajectory(list(names), np.zeros(0), z, z, z)
 
 
-def attempt(robot, cup, cfg, policy, planner, segmenter, targets, crop, index) -> AttemptRecord | None:
+def attempt(
+    robot, cup, cfg, policy, planner, segmenter, targets, crop, index
+) -> AttemptRecord | None:
     """One attempt; None when no target instance is visible any more."""
     timings: dict[str, float] = {}
     t = time.perf_counter()
@@ -170,8 +185,22 @@ def attempt(robot, cup, cfg, policy, planner, segmenter, targets, crop, index) -
     timings["observe"] = time.perf_counter() - t
     t = time.perf_counter()
     seg = segmenter.segment(obs)
-    c = view_cloud(View(obs.rgb, obs.depth, seg, np.zeros((*obs.depth.shape, 3), np.float32), obs.K, obs.cam_to_world), crop=crop)
-    visible = {int(i) for i, n in zip(*np.unique(c.seg, return_counts=True), strict=True) if i > 0 and n >= cfg.min_points}
+    c = view_cloud(
+        View(
+            obs.rgb,
+            obs.depth,
+            seg,
+            np.zeros((*obs.depth.shape, 3), np.float32),
+            obs.K,
+            obs.cam_to_world,
+        ),
+        crop=crop,
+    )
+    visible = {
+        int(i)
+        for i, n in zip(*np.unique(c.seg, return_counts=True), strict=True)
+        if i > 0 and n >= cfg.min_points
+    }
     want = visible & targets
     timings["segment"] = time.perf_counter() - t
     if not want:
@@ -203,23 +232,56 @@ def attempt(robot, cup, cfg, policy, planner, segmenter, targets, crop, index) -
         policy=cfg.policy,
     )
     if len(grasps) == 0:
-        return AttemptRecord(chosen=-1, planned=None, executed=None, vacuum=[], success=False, reason="no grasp", object_id=-1, timings=timings, **base)
+        return AttemptRecord(
+            chosen=-1,
+            planned=None,
+            executed=None,
+            vacuum=[],
+            success=False,
+            reason="no grasp",
+            object_id=-1,
+            timings=timings,
+            **base,
+        )
     t = time.perf_counter()
     q_now = robot.joint_positions()
     plan, chosen, why = None, -1, []
+    scene = CollisionScene(pobs.points, pobs.instance)
     for i in range(min(cfg.top_k, len(grasps))):
         oid = int(grasps.object_id[i])
-        mask = pobs.instance == oid
-        res = planner.plan_pick(q_now, robot.home, grasps.position[i], grasps.rotation[i], pobs.points, mask, np.array(robot.cfg.drop_xyz))
+        res = planner.plan_pick(
+            q_now,
+            robot.home,
+            grasps.position[i],
+            grasps.rotation[i],
+            scene,
+            oid,
+            np.array(robot.cfg.drop_xyz),
+        )
         if isinstance(res, PickPlan):
             plan, chosen = res, i
             break
         why.append(res.reason)
     timings["plan"] = time.perf_counter() - t
     if plan is None:
-        return AttemptRecord(chosen=-1, planned=None, executed=None, vacuum=[], success=False, reason=f"plan failed ({why[0] if why else 'no candidates'})", object_id=-1, timings=timings, **base)
+        return AttemptRecord(
+            chosen=-1,
+            planned=None,
+            executed=None,
+            vacuum=[],
+            success=False,
+            reason=f"plan failed ({why[0] if why else 'no candidates'})",
+            object_id=-1,
+            timings=timings,
+            **base,
+        )
     timings["plan_chosen"] = plan.seconds
+    for name, seg in plan.segments.items():  # planned segment durations (replay splits by them)
+        timings[f"seg_{name}"] = seg.duration
     oid = int(grasps.object_id[chosen])
+    if hasattr(robot, "video_marker"):
+        robot.video_marker = (grasps.position[chosen], grasps.rotation[chosen][:, 0])
+    t_start = float(getattr(robot, "sim_time", 0.0))
     t = time.perf_counter()
     n_vac = len(getattr(robot, "vacuum_log", []))
     executed, success, reason = [], False, "ok"
@@ -231,6 +293,8 @@ def attempt(robot, cup, cfg, policy, planner, segmenter, targets, crop, index) -
         robot.set_vacuum(True)
         ex = robot.execute(plan.segments["approach"])
         executed.append(ex.executed)
+        if not robot.vacuum_sealed() and hasattr(robot, "wait"):
+            robot.wait(0.3)  # let the vacuum build up on the surface
         sealed = robot.vacuum_sealed()
         start_z = _object_z(robot, oid)
         ex2 = robot.execute(plan.segments["lift"])
@@ -256,8 +320,14 @@ def attempt(robot, cup, cfg, policy, planner, segmenter, targets, crop, index) -
         executed.append(robot.execute(back).executed)
     timings["execute"] = time.perf_counter() - t
     planned = JointTrajectory.concat(list(plan.segments.values()))
-    executed_all = JointTrajectory.concat([e for e in executed if len(e)]) if any(len(e) for e in executed) else _empty_traj(robot.joint_names)
-    vac = list(getattr(robot, "vacuum_log", [])[n_vac:])
+    executed_all = (
+        JointTrajectory.concat([e for e in executed if len(e)])
+        if any(len(e) for e in executed)
+        else _empty_traj(robot.joint_names)
+    )
+    vac = [
+        VacuumEvent(e.t - t_start, e.on, e.sealed) for e in getattr(robot, "vacuum_log", [])[n_vac:]
+    ]
     obj = robot.objects.get(oid) if hasattr(robot, "objects") else None
     return AttemptRecord(
         chosen=chosen,

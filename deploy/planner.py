@@ -53,6 +53,41 @@ class PlanConfig:
     seed: int = 0
 
 
+class CollisionScene:
+    """The observed cloud for arm collision checks: voxelised (``voxel`` m, first point per
+    voxel, instance labels kept) into one KD-tree, built once per observation."""
+
+    def __init__(self, points: np.ndarray, instance: np.ndarray | None = None, voxel: float = 0.01):
+        pts = np.asarray(points, float)
+        inst = np.zeros(len(pts), np.int64) if instance is None else np.asarray(instance)
+        keys = np.floor(pts / voxel).astype(np.int64)
+        _, first = np.unique(keys, axis=0, return_index=True)
+        first = np.sort(first)
+        self.points, self.instance = pts[first], inst[first]
+        self.tree = cKDTree(self.points) if len(first) else None
+
+    def hits(
+        self,
+        centres: np.ndarray,
+        radii: np.ndarray,
+        exclude_instance: int | None = None,
+        exclude_near: tuple[np.ndarray, float] | None = None,
+        k: int = 32,
+    ) -> np.ndarray:
+        """bool (M,): a sphere holds a cloud point that is not excluded."""
+        if self.tree is None or len(centres) == 0:
+            return np.zeros(len(centres), bool)
+        d, idx = self.tree.query(centres, k=k, distance_upper_bound=float(radii.max()))
+        found = np.isfinite(d) & (d < radii[:, None])
+        safe = np.minimum(idx, len(self.points) - 1)
+        if exclude_instance is not None:
+            found &= self.instance[safe] != exclude_instance
+        if exclude_near is not None:
+            p, r = exclude_near
+            found &= np.linalg.norm(self.points[safe] - p, axis=2) > r
+        return found.any(axis=1)
+
+
 @dataclass
 class PickPlan:
     segments: dict[str, JointTrajectory]  #: transit, approach, lift, place, home
@@ -154,13 +189,20 @@ class Planner:
         return np.stack(cs, axis=1), np.stack(rs, axis=1)
 
     def collides(
-        self, traj: JointTrajectory, tree: cKDTree | None, skip_tool: bool = False
+        self,
+        traj: JointTrajectory,
+        scene: CollisionScene | None,
+        skip_tool: bool = False,
+        exclude_instance: int | None = None,
+        exclude_near: tuple[np.ndarray, float] | None = None,
     ) -> str | None:
         """Why the arm along ``traj`` hits the cloud or the table, or None."""
         q = traj.positions[:: max(1, len(traj) // 25)]
         c, r = self.sphere_centres(q)
         names = [ln for ln, (offs, _) in ARM_SPHERES.items() for _ in offs]
-        keep = np.array([not (skip_tool and n in ("gripper_link", "wrist_roll_link")) for n in names])
+        keep = np.array(
+            [not (skip_tool and n in ("gripper_link", "wrist_roll_link")) for n in names]
+        )
         c, r = c[:, keep], r[:, keep]
         kept_names = [n for n, k in zip(names, keep, strict=True) if k]
         # sphere vs the table slab (|x|, |y| < table_half, z in [table_z - 0.04, table_z])
@@ -171,10 +213,9 @@ class Planner:
         below = np.linalg.norm(c - closest, axis=-1) < r - 0.002
         if below.any():
             return f"{kept_names[np.argwhere(below)[0][1]]} would hit the table"
-        if tree is not None:
-            flat_c, flat_r = c.reshape(-1, 3), r.reshape(-1)
-            d, _ = tree.query(flat_c, k=1)
-            hit = d < flat_r + self.cfg.clearance
+        if scene is not None:
+            flat_c, flat_r = c.reshape(-1, 3), r.reshape(-1) + self.cfg.clearance
+            hit = scene.hits(flat_c, flat_r, exclude_instance, exclude_near)
             if hit.any():
                 return f"{kept_names[np.argwhere(hit)[0][0] % len(kept_names)]} would hit the scene"
         return None
@@ -186,11 +227,13 @@ class Planner:
         q_home: np.ndarray,
         position: np.ndarray,
         rotation: np.ndarray,
-        cloud: np.ndarray | None,
-        target_mask: np.ndarray | None,
+        scene: CollisionScene | None,
+        target: int | None,
         drop: np.ndarray,
     ) -> PickPlan | PlanFailure:
-        """The five segments of one pick, or why it cannot be planned."""
+        """The five segments of one pick, or why it cannot be planned. ``scene``: the observed
+        cloud for collision checks; ``target``: the instance id being picked (its points do
+        not count against the approach, lift and place)."""
         t0 = time.perf_counter()
         cfg = self.cfg
         p = np.asarray(position, float)
@@ -203,7 +246,9 @@ class Planner:
         # a via point above the pre-grasp keeps the transit clear of the table and the pile
         q_via = self.solve(p_pre + np.array([0.0, 0.0, cfg.via_height]), a, q_pre)
         if q_via is None:
-            return PlanFailure("via point above the pre-grasp unreachable", time.perf_counter() - t0)
+            return PlanFailure(
+                "via point above the pre-grasp unreachable", time.perf_counter() - t0
+            )
         approach = self.straight(q_pre, p_pre, p_contact, a)
         if approach is None:
             return PlanFailure("straight approach unreachable", time.perf_counter() - t0)
@@ -214,31 +259,30 @@ class Planner:
         if q_drop is None:
             return PlanFailure("drop point unreachable", time.perf_counter() - t0)
         t_ik = time.perf_counter() - t0
-        chain = lambda qs, scale: JointTrajectory.concat(  # noqa: E731
-            [self.segment(x, y, scale) for x, y in zip(qs[:-1], qs[1:], strict=True)]
-        )
+
+        def chain(qs, scale):
+            parts = [self.segment(x, y, scale) for x, y in zip(qs[:-1], qs[1:], strict=True)]
+            return JointTrajectory.concat(parts)
+
         segs = {
-            "transit": JointTrajectory.concat([self.segment(q_now, q_via), self.segment(q_via, q_pre)]),
+            "transit": JointTrajectory.concat(
+                [self.segment(q_now, q_via), self.segment(q_via, q_pre)]
+            ),
             "approach": chain([q_pre, *approach], cfg.slow),
             "lift": chain([approach[-1], *lift], cfg.slow),
             "place": self.segment(lift[-1], q_drop),
             "home": self.segment(q_drop, q_home),
         }
         t_rk = time.perf_counter() - t0 - t_ik
-        tree_all = tree_other = None
-        if cloud is not None and len(cloud):
-            tree_all = cKDTree(cloud)
-            other = cloud if target_mask is None else cloud[~target_mask]
-            # near the contact the cup and tool touch the target by design
-            near = np.linalg.norm(other - p, axis=1) < 0.03
-            tree_other = cKDTree(other[~near]) if (~near).any() else None
-        for name, tree, skip in (
-            ("transit", tree_all, False),
-            ("approach", tree_other, True),
-            ("lift", tree_other, True),
-            ("place", tree_other, False),
+        # near the contact the cup and tool touch the target by design
+        near = (p, 0.03)
+        for name, excl, skip in (
+            ("transit", (None, None), False),
+            ("approach", (target, near), True),
+            ("lift", (target, near), True),
+            ("place", (target, None), False),
         ):
-            why = self.collides(segs[name], tree, skip)
+            why = self.collides(segs[name], scene, skip, *excl)
             if why:
                 return PlanFailure(f"{name}: {why}", time.perf_counter() - t0)
         t_chk = time.perf_counter() - t0 - t_ik - t_rk

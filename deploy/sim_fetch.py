@@ -105,12 +105,25 @@ class SimFetch:
         if cfg.bin:
             add_bin(self.scene, clutter.config.bin)
         items = [
-            (o.id, o.spec, [*o.quat_wxyz, *o.position], dict(mass=o.mass, density=o.density, friction=o.friction))
+            (
+                o.id,
+                o.spec,
+                [*o.quat_wxyz, *o.position],
+                dict(mass=o.mass, density=o.density, friction=o.friction),
+            )
             for o in clutter.objects
         ]
         built = place_objects(self.scene, items)
         self.objects = {
-            o.id: TwinObject(o.id, o.spec.name, o.spec.category, o.spec.color, o.spec.level, built.bodies[o.id], o.spec.mesh)
+            o.id: TwinObject(
+                o.id,
+                o.spec.name,
+                o.spec.category,
+                o.spec.color,
+                o.spec.level,
+                built.bodies[o.id],
+                o.spec.mesh,
+            )
             for o in clutter.objects
         }
         self.removed = clutter.removed
@@ -132,6 +145,9 @@ class SimFetch:
         self.vacuum_log: list[VacuumEvent] = []
         self._stop = threading.Event()
         self.sim_time = 0.0
+        self._steps = 0
+        self._video = None
+        self.video_marker: tuple[np.ndarray, np.ndarray] | None = None
         for _ in range(round(0.3 / cfg.timestep)):  # let the arm reach its pose, objects rest
             self._step()
         self.start_positions = self.object_positions()
@@ -158,11 +174,19 @@ class SimFetch:
         h = self.cfg.table_half
         mat = physx.PhysxMaterial(0.5, 0.5, 0.0)
         b.add_box_collision(sapien.Pose([0, 0, -0.02]), [h, h, 0.02], material=mat)
-        b.add_box_visual(sapien.Pose([0, 0, -0.02]), [h, h, 0.02], material=srender.RenderMaterial(base_color=[0.55, 0.55, 0.5, 1]))
+        b.add_box_visual(
+            sapien.Pose([0, 0, -0.02]),
+            [h, h, 0.02],
+            material=srender.RenderMaterial(base_color=[0.55, 0.55, 0.5, 1]),
+        )
         for sx in (-1, 1):  # legs, clear of the robot's base
             for sy in (-1, 1):
                 p = [sx * (h - 0.03), sy * (h - 0.03), -self.cfg.table_height / 2 - 0.02]
-                b.add_box_visual(sapien.Pose(p), [0.02, 0.02, self.cfg.table_height / 2 - 0.02], material=srender.RenderMaterial(base_color=[0.3, 0.25, 0.2, 1]))
+                b.add_box_visual(
+                    sapien.Pose(p),
+                    [0.02, 0.02, self.cfg.table_height / 2 - 0.02],
+                    material=srender.RenderMaterial(base_color=[0.3, 0.25, 0.2, 1]),
+                )
         b.build_static(name="table")
 
     def _add_drop_box(self) -> None:
@@ -183,7 +207,9 @@ class SimFetch:
         loader.fix_root_link = True
         self.robot = loader.load(str(self.model.urdf))
         bx, by = self.cfg.base_xy
-        self.base_pose = pose_to_matrix(np.array([1.0, 0, 0, 0]), np.array([bx, by, -self.cfg.table_height]))
+        self.base_pose = pose_to_matrix(
+            np.array([1.0, 0, 0, 0]), np.array([bx, by, -self.cfg.table_height])
+        )
         self.robot.set_root_pose(sapien.Pose([bx, by, -self.cfg.table_height]))
         for link in self.robot.get_links():  # no self-collision; the world still collides
             for shape in link.get_collision_shapes():
@@ -208,7 +234,9 @@ class SimFetch:
     def _home_pose(self) -> np.ndarray:
         """The arm at rest beside the table, above its top and out of the camera's view."""
         rng = np.random.default_rng(0)
-        seeds = np.concatenate([TUCK[None], rng.uniform(self.limits.lower, self.limits.upper, (64, 8))])
+        seeds = np.concatenate(
+            [TUCK[None], rng.uniform(self.limits.lower, self.limits.upper, (64, 8))]
+        )
         seeds[:, 0] = TUCK[0]
         r = self.kinematics.ik(np.array(self.cfg.home_xyz), np.array([0.0, 0.0, -1.0]), seeds)
         if r.q is None:
@@ -242,8 +270,72 @@ class SimFetch:
         self.robot.set_qf(self.robot.compute_passive_force(True, True))
         self.scene.step()
         self.sim_time += self.cfg.timestep
+        self._steps += 1
         if self.vacuum_on:
             self._update_vacuum()
+        if self._video is not None and self._steps % self._video["every"] == 0:
+            self._capture()
+
+    # ----------------------------------------------------------------- video
+    def start_video(self, path, fps: int = 15, width: int = 480, height: int = 360) -> None:
+        """Record a third-person MP4 (an overview camera, the chosen grasp drawn)."""
+        import cv2
+
+        from sim.transforms import CV_TO_SAPIEN, look_at, matrix_to_quat_wxyz
+
+        fovy = np.deg2rad(50.0)
+        cam = self.scene.add_camera("overview", width, height, fovy, 0.05, 5.0)
+        c2w = look_at(np.array([0.75, -0.95, 0.75]), np.array([-0.15, -0.15, 0.0]))
+        r = c2w[:3, :3] @ CV_TO_SAPIEN.T
+        cam.entity.set_pose(sapien.Pose(c2w[:3, 3], matrix_to_quat_wxyz(r)))
+        f = height / 2 / np.tan(fovy / 2)
+        K = np.array([[f, 0, width / 2], [0, f, height / 2], [0, 0, 1.0]])
+        writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"mp4v"), fps, (width, height))
+        if not writer.isOpened():
+            raise RuntimeError(f"cannot write a video to {path} (OpenCV mp4v writer failed)")
+        every = max(1, round(1.0 / (fps * self.cfg.timestep)))
+        self._video = dict(
+            cam=cam, writer=writer, K=K, w2c=np.linalg.inv(c2w), every=every, frames=0
+        )
+
+    def _capture(self) -> None:
+        import cv2
+
+        v = self._video
+        self.scene.update_render()
+        v["cam"].take_picture()
+        rgb = (np.clip(v["cam"].get_picture("Color")[..., :3], 0, 1) * 255).astype(np.uint8)
+        img = np.ascontiguousarray(rgb[..., ::-1])
+        if self.video_marker is not None:
+            p, a = self.video_marker
+            pts = np.stack([p, p - 0.06 * a])
+            pc = pts @ v["w2c"][:3, :3].T + v["w2c"][:3, 3]
+            if np.all(pc[:, 2] > 0):
+                uv = (pc[:, :2] / pc[:, 2:3]) * v["K"][0, 0] + v["K"][:2, 2]
+                a_, b_ = tuple(int(x) for x in uv[1]), tuple(int(x) for x in uv[0])
+                cv2.arrowedLine(img, a_, b_, (40, 220, 40), 2, tipLength=0.3)
+                cv2.circle(img, b_, 4, (40, 220, 40), -1)
+        label = "sealed" if self.vacuum_sealed() else ("vacuum on" if self.vacuum_on else "")
+        cv2.putText(
+            img,
+            f"t {self.sim_time:5.1f} s  {label}",
+            (8, 20),
+            cv2.FONT_HERSHEY_SIMPLEX,
+            0.5,
+            (255, 255, 255),
+            1,
+        )
+        v["writer"].write(img)
+        v["frames"] += 1
+
+    def stop_video(self) -> int:
+        """Finish the MP4; returns the number of frames written."""
+        if self._video is None:
+            return 0
+        self._video["writer"].release()
+        n = self._video["frames"]
+        self._video = None
+        return n
 
     def joint_positions(self) -> np.ndarray:
         return np.asarray(self.robot.get_qpos())[self._arm_idx].astype(float)
@@ -253,11 +345,19 @@ class SimFetch:
         try:
             check_trajectory(traj, self.limits)
         except LimitError as e:
-            empty = JointTrajectory(self.joint_names, np.zeros(0), np.zeros((0, 8)), np.zeros((0, 8)), np.zeros((0, 8)))
+            empty = JointTrajectory(
+                self.joint_names, np.zeros(0), np.zeros((0, 8)), np.zeros((0, 8)), np.zeros((0, 8))
+            )
             return ExecResult(empty, False, str(e))
         if np.abs(traj.positions[0] - self.joint_positions()).max() > 0.05:
-            empty = JointTrajectory(self.joint_names, np.zeros(0), np.zeros((0, 8)), np.zeros((0, 8)), np.zeros((0, 8)))
-            return ExecResult(empty, False, "refused: the trajectory does not start at the current joint positions")
+            empty = JointTrajectory(
+                self.joint_names, np.zeros(0), np.zeros((0, 8)), np.zeros((0, 8)), np.zeros((0, 8))
+            )
+            return ExecResult(
+                empty,
+                False,
+                "refused: the trajectory does not start at the current joint positions",
+            )
         self._stop.clear()
         dt = self.cfg.timestep
         n = int(np.ceil(traj.duration / dt)) + 1
@@ -292,6 +392,11 @@ class SimFetch:
         acc = np.gradient(v, times, axis=0) if len(times) > 2 else np.zeros_like(v)
         return ExecResult(JointTrajectory(self.joint_names, times, q, v, acc), completed, reason)
 
+    def wait(self, seconds: float) -> None:
+        """Hold the current targets for ``seconds`` of simulated time (e.g. vacuum build-up)."""
+        for _ in range(max(1, round(seconds / self.cfg.timestep))):
+            self._step()
+
     def stop(self) -> None:
         """Halt at once: the running :meth:`execute` holds the current position and returns."""
         self._stop.set()
@@ -321,21 +426,38 @@ class SimFetch:
             return
         m = self.tip_pose()
         a, p = m[:3, 0], m[:3, 3]
+        # from 5 mm behind the lip (inside the bellows, whose collision shape ends 10 mm
+        # behind it): a ray starting on the cup's own shape would hit the cup
+        back = 0.005
         hit = self.scene.physx_system.raycast(
-            (p - 0.01 * a).astype(np.float32), a.astype(np.float32), 0.018
+            (p - back * a).astype(np.float32), a.astype(np.float32), back + 0.008
         )
         if hit is None or hit.component is None:
             return
         oid = self._by_entity.get(hit.component.entity.per_scene_id)
         if oid is None:
             return
-        if hit.distance - 0.01 > 0.004:  # the lip is not on the surface yet
+        if hit.distance - back > 0.004:  # the lip is not on the surface yet
             return
         contact = np.asarray(hit.position, float)
         g = Grasps([oid], [contact], [m[:3, :3]])
-        if seal.simsuction_seal(self.geometry(), g, self.cup).ok[0]:
-            pose = sapien.Pose(contact, self.tip.entity_pose.q)
-            self.joint = SuctionJoint(self.scene, self.tip.entity, self.objects[oid].entity, pose, self.cup)
+        res = seal.simsuction_seal(self.geometry(), g, self.cup)
+        if not res.ok[0]:
+            log.debug(
+                "no seal on object %d: %s (strain %.3f)",
+                oid,
+                seal.REASONS[int(res.reason[0])],
+                res.max_strain[0],
+            )
+        if res.ok[0]:
+            # the joint frame is the lip where it is now (pressed in or not): zero stretch
+            self.joint = SuctionJoint(
+                self.scene,
+                self.tip.entity,
+                self.objects[oid].entity,
+                self.tip.entity_pose,
+                self.cup,
+            )
             self.held = oid
             self.vacuum_log.append(VacuumEvent(self.sim_time, True, True))
 

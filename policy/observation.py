@@ -136,7 +136,9 @@ def estimate_normals(
     return n.astype(np.float32)
 
 
-def normals_from_depth(depth: np.ndarray, K: np.ndarray, cam_to_world: np.ndarray, max_jump: float = 0.01) -> np.ndarray:
+def normals_from_depth(
+    depth: np.ndarray, K: np.ndarray, cam_to_world: np.ndarray, max_jump: float = 0.01
+) -> np.ndarray:
     """(H,W,3) world-frame normals of an organised depth image: the cross product of the
     back-projected neighbours' central differences, facing the camera; zero where a
     neighbour is missing or across a depth jump (the policy layer then drops the point)."""
@@ -152,9 +154,7 @@ def normals_from_depth(depth: np.ndarray, K: np.ndarray, cam_to_world: np.ndarra
     c = np.cross(dx, dy)
     z = depth.astype(np.float64)
     good = ok[1:-1, 2:] & ok[1:-1, :-2] & ok[2:, 1:-1] & ok[:-2, 1:-1] & ok[1:-1, 1:-1]
-    jump = np.maximum(
-        np.abs(z[1:-1, 2:] - z[1:-1, :-2]), np.abs(z[2:, 1:-1] - z[:-2, 1:-1])
-    )
+    jump = np.maximum(np.abs(z[1:-1, 2:] - z[1:-1, :-2]), np.abs(z[2:, 1:-1] - z[:-2, 1:-1]))
     good &= jump < max_jump
     norm = np.linalg.norm(c, axis=2)
     good &= norm > 0

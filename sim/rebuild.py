@@ -69,9 +69,7 @@ def physics_from_record(
         scene = new_scene(timestep or float(gen.get("timestep", 1.0 / 240.0)))
     if rec.meta.get("bin"):
         add_bin(scene, BinSpec(**rec.meta["bin"]))
-    items = [
-        (int(o["id"]), spec_from_record(rec, o), o["pose_wxyz_xyz"], o) for o in rec.objects
-    ]
+    items = [(int(o["id"]), spec_from_record(rec, o), o["pose_wxyz_xyz"], o) for o in rec.objects]
     return place_objects(scene, items)
 
 
@@ -82,7 +80,9 @@ def place_objects(scene: sapien.Scene, items) -> RebuiltScene:
     for oid, spec, pose, obj in items:
         q, p = np.array(pose[:4], float), np.array(pose[4:], float)
         density = float(obj.get("density") or 500.0)
-        ent = build_object(scene, spec, sapien.Pose(p, q), density, float(obj["friction"]), f"obj_{oid}")
+        ent = build_object(
+            scene, spec, sapien.Pose(p, q), density, float(obj["friction"]), f"obj_{oid}"
+        )
         body = ent.find_component_by_type(sapien.physx.PhysxRigidDynamicComponent)
         mass = float(obj["mass"])
         if abs(float(body.mass) - mass) > 1e-6 * max(1.0, mass):

@@ -126,7 +126,12 @@ class SuctionJoint:
             return BROKE_FORCE
         attach = self.attachment()
         cup_frame = self.cup_entity.pose * self.in_cup
-        stretch = float(np.linalg.norm(attach.p - cup_frame.p))
+        d = np.asarray(attach.p - cup_frame.p, float)
+        axis = cup_frame.to_transformation_matrix()[:3, 0]  # the approach, into the object
+        along = float(d @ axis)
+        # pulling apart (along > 0) and shearing stretch the seal; pressing the cup further
+        # into the object (along < 0) compresses the bellows and does not break it
+        stretch = float(np.sqrt(max(along, 0.0) ** 2 + max(d @ d - along * along, 0.0)))
         rel = cup_frame.inv() * attach
         angle = 2 * np.arccos(np.clip(abs(rel.q[0]), 0, 1))
         if stretch > self.max_stretch or angle > self.cup.bend_angle + self.lift.bend_margin:

@@ -1,0 +1,160 @@
+"""Replay of a trial log: re-run the policy on each logged observation and compare the grasp
+ranking; optionally re-execute the logged plans on a twin rebuilt from the run metadata.
+
+A truncated or corrupt log replays what is intact and says where it stopped.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from deploy.trial_log import read_trials
+from policy.layer import LayerConfig, predict
+from policy.policies import get_policy
+from sim.suction.cup import CupSpec, load_cup
+
+SEGMENTS = ("transit", "approach", "lift", "place", "home")
+
+
+def _split(planned, timings: dict) -> dict:
+    """The planned trajectory cut back into its segments (durations logged in timings)."""
+    from deploy.types import JointTrajectory
+
+    out, t0 = {}, 0.0
+    for name in SEGMENTS:
+        d = timings.get(f"seg_{name}")
+        if d is None:
+            return {}
+        sel = (planned.times >= t0 - 1e-9) & (planned.times <= t0 + d + 1e-9)
+        out[name] = JointTrajectory(
+            planned.joint_names,
+            planned.times[sel] - t0,
+            planned.positions[sel],
+            planned.velocities[sel],
+            planned.accelerations[sel],
+        )
+        t0 += d
+    return out
+
+
+def replay_log(path, execute: bool = False, top: int = 5) -> dict:
+    tf = read_trials(path)
+    meta = tf.metadata
+    cup = CupSpec(**meta["cup"]) if "cup" in meta else load_cup()
+    policy_name = meta.get("policy", "analytic")
+    policy = get_policy(policy_name)
+    twin = None
+    planner = None
+    crop = None
+    if "twin" in meta:
+        from deploy.fetch_model import ARM_JOINTS, suction_fetch
+        from deploy.kinematics import FetchKinematics
+        from deploy.limits import load_limits
+        from deploy.planner import Planner
+        from sim.transforms import pose_to_matrix
+
+        tcfg = meta["twin"]
+        model = suction_fetch(cup)
+        limits = load_limits(model.urdf, ARM_JOINTS)
+        bx, by = tcfg["base_xy"]
+        base = pose_to_matrix(np.array([1.0, 0, 0, 0]), np.array([bx, by, -tcfg["table_height"]]))
+        planner = Planner(FetchKinematics(model, base, limits.bounds), limits)
+        h = tcfg["table_half"]
+        crop = np.array([[-h, -h, -0.01], [h, h, 0.6]])
+    if execute:
+        if "twin" not in meta:
+            from sim.errors import SimError
+
+            raise SimError(
+                f"{path}: the run metadata has no twin config; --execute needs a twin run"
+            )
+        from deploy.sim_fetch import SimFetch, TwinConfig
+
+        tcfg = dict(meta["twin"])
+        tcfg["base_xy"] = tuple(tcfg["base_xy"])
+        tcfg["drop_xyz"] = tuple(tcfg["drop_xyz"])
+        tcfg["home_xyz"] = tuple(tcfg["home_xyz"])
+        from sim.camera import CameraIntrinsics
+
+        tcfg["camera"] = CameraIntrinsics(**tcfg["camera"])
+        twin = SimFetch(TwinConfig(**tcfg), cup)
+    from deploy.pick import to_policy_observation
+
+    rows = []
+    for rec in tf.attempts:
+        row = dict(index=rec.index, logged_success=rec.success, logged_reason=rec.reason)
+        obs = rec.observation
+        if obs.seg is None:
+            row["ranking"] = "not checked (no masks logged)"
+        else:
+            pobs = to_policy_observation(obs, obs.seg, crop, planner)
+            pred = predict(pobs, policy, cup, LayerConfig(min_score=0.2))
+            keep = np.isin(pred.grasps.object_id, np.unique(rec.candidate_objects))
+            pos, objs = pred.grasps.position[keep], pred.grasps.object_id[keep]
+            k = min(top, len(pos), len(rec.candidate_positions))
+            same = (
+                k > 0
+                and np.array_equal(objs[:k], rec.candidate_objects[:k])
+                and np.allclose(pos[:k], rec.candidate_positions[:k], atol=1e-4)
+            ) or (k == 0 and len(pos) == len(rec.candidate_positions) == 0)
+            row["same_ranking"] = bool(same)
+            row["compared"] = int(k)
+        if twin is not None and rec.planned is not None:
+            row["replayed_success"] = _re_execute(twin, rec)
+        rows.append(row)
+    n_same = sum(r.get("same_ranking", False) for r in rows)
+    return dict(
+        file=str(path),
+        intact=tf.intact,
+        error=tf.error,
+        policy=policy_name,
+        attempts=len(rows),
+        same_ranking=n_same,
+        rows=rows,
+    )
+
+
+def _re_execute(twin, rec) -> bool | None:
+    segs = _split(rec.planned, rec.timings)
+    if not segs:
+        return None
+    ex = twin.execute(segs["transit"])
+    if not ex.completed:
+        return False
+    twin.set_vacuum(True)
+    twin.execute(segs["approach"])
+    twin.execute(segs["lift"])
+    ok = False
+    if twin.vacuum_sealed():
+        twin.execute(segs["place"])
+        ok = twin.vacuum_sealed()
+    twin.set_vacuum(False)
+    back = _segment_home(twin)
+    twin.execute(back)
+    return ok
+
+
+def _segment_home(twin):
+    from deploy.planner import Planner
+
+    return Planner(twin.kinematics, twin.limits).segment(twin.joint_positions(), twin.home)
+
+
+def format_replay(res: dict) -> str:
+    lines = [
+        f"{res['file']}: {res['attempts']} attempts, policy {res['policy']}, "
+        f"{res['same_ranking']} with the same grasp ranking"
+        + ("" if res["intact"] else f"  (log damaged: {res['error']}; replayed what is intact)")
+    ]
+    for r in res["rows"]:
+        parts = [
+            f"attempt {r['index'] + 1:>3}: logged {'ok' if r['logged_success'] else r['logged_reason']}"
+        ]
+        if "same_ranking" in r:
+            parts.append(
+                f"ranking {'same' if r['same_ranking'] else 'DIFFERENT'} (top {r['compared']})"
+            )
+        if "replayed_success" in r:
+            parts.append(f"re-executed: {'picked' if r['replayed_success'] else 'not picked'}")
+        lines.append("  " + ", ".join(parts))
+    return "\n".join(lines)

@@ -1,0 +1,315 @@
+"""Success-rate tables (the Sim-Suction paper's Table III) from MCAP trial logs.
+
+One log file is one run. Per clutter level: attempts, failed attempts, success rate
+(successes / attempts, every attempt counted, the paper's strict metric) and objects
+grasped / total objects (grasped: distinct object ids picked successfully in a run, summed
+over runs; total: the runs' ``num_objects`` metadata, summed).
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import os
+import tempfile
+from collections import defaultdict
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from deploy.trial_log import TrialLogError, read_trials
+
+UNKNOWN = "unknown"
+ALL = "all"
+CSV_COLUMNS = [
+    "policy",
+    "level",
+    "runs",
+    "attempts",
+    "failed",
+    "successes",
+    "success_rate",
+    "objects_grasped",
+    "objects_total",
+]
+
+
+@dataclass
+class _Group:
+    attempts: int = 0
+    successes: int = 0
+    grasped: int = 0
+    total: int | None = 0
+    runs: set[int] = field(default_factory=set)
+
+    def row(self, level: str, policy: str) -> dict[str, Any]:
+        return {
+            "policy": policy,
+            "level": level,
+            "runs": len(self.runs),
+            "attempts": self.attempts,
+            "failed": self.attempts - self.successes,
+            "successes": self.successes,
+            "success_rate": self.successes / self.attempts if self.attempts else None,
+            "objects_grasped": self.grasped,
+            "objects_total": self.total,
+        }
+
+
+def _level_key(level: str) -> tuple:
+    if level == UNKNOWN:
+        return (3, 0, level)
+    try:
+        return (0, float(level), level)
+    except ValueError:
+        return (1 if level.lower().startswith("mix") else 2, 0, level)
+
+
+def _num_objects(meta: dict[str, Any]) -> int | None:
+    v = meta.get("num_objects")
+    try:
+        return None if v is None or isinstance(v, bool) else int(v)
+    except (TypeError, ValueError):
+        return None
+
+
+def _table(runs: list[dict[str, Any]], policy: str | None) -> tuple[list[dict], dict, list[str]]:
+    """Rows per level and the "all" row over ``runs`` (only ``policy``'s attempts if given)."""
+    groups: dict[str, _Group] = defaultdict(_Group)
+    overall = _Group()
+    notes: list[str] = []
+    for r in runs:
+        atts = r["attempts"]
+        if policy is not None:
+            atts = [a for a in atts if a["policy"] == policy]
+            if not atts and (r["attempts"] or r["policy"] != policy):
+                continue  # nothing of this policy in the run
+        levels = sorted({a["level"] for a in atts}) or [r["level"]]
+        n_obj = r["num_objects"]
+        for level in levels:
+            g = groups[level]
+            mine = [a for a in atts if a["level"] == level]
+            g.runs.add(r["run"])
+            g.attempts += len(mine)
+            g.successes += sum(a["success"] for a in mine)
+            g.grasped += len({a["object_id"] for a in mine if a["success"] and a["object_id"] > 0})
+            if g.total is not None:
+                if n_obj is None or len(levels) > 1:
+                    g.total = None
+                    why = "has no num_objects" if n_obj is None else "mixes clutter levels"
+                    notes.append(f"level {level}: objects total unknown, {r['path']} {why}")
+                else:
+                    g.total += n_obj
+        overall.runs.add(r["run"])
+        overall.attempts += len(atts)
+        overall.successes += sum(a["success"] for a in atts)
+        overall.grasped += len(
+            {a["object_id"] for a in atts if a["success"] and a["object_id"] > 0}
+        )
+        if overall.total is not None:
+            overall.total = None if n_obj is None else overall.total + n_obj
+    name = policy if policy is not None else ALL
+    rows = [groups[lv].row(lv, name) for lv in sorted(groups, key=_level_key)]
+    return rows, overall.row(ALL, name), notes
+
+
+def trial_report(paths: list[str | Path] | str | Path) -> dict[str, Any]:
+    """Table III over one or more trial logs, as a JSON-serialisable dict.
+
+    Keys: ``levels`` (rows per clutter level, all policies together), ``all`` (one row),
+    ``policies`` (policy -> {levels, all}, only when the logs hold several policies),
+    ``files`` (per log: path, attempts, intact, error), ``errors`` (damaged or unreadable
+    logs, which never make this raise) and ``notes``. A row has policy, level, runs,
+    attempts, failed, successes, success_rate (None without attempts), objects_grasped
+    and objects_total (None when a run lacks ``num_objects``).
+    """
+    if isinstance(paths, str | Path):
+        paths = [paths]
+    files: list[dict[str, Any]] = []
+    errors: list[dict[str, str]] = []
+    runs: list[dict[str, Any]] = []
+    for i, path in enumerate(paths):
+        try:
+            tf = read_trials(path)
+        except TrialLogError as e:
+            files.append({"path": str(path), "attempts": 0, "intact": False, "error": str(e)})
+            errors.append({"path": str(path), "error": str(e)})
+            continue
+        meta = tf.metadata
+        run_level = str(meta.get("level", "") or UNKNOWN)
+        run_policy = str(meta.get("policy", "") or UNKNOWN)
+        files.append(
+            {
+                "path": str(path),
+                "attempts": len(tf.attempts),
+                "intact": tf.intact,
+                "error": tf.error,
+            }
+        )
+        if not tf.intact:
+            errors.append({"path": str(path), "error": tf.error or "file not intact"})
+        runs.append(
+            {
+                "run": i,
+                "path": str(path),
+                "level": run_level,
+                "policy": run_policy,
+                "num_objects": _num_objects(meta),
+                "attempts": [
+                    {
+                        "level": a.level or run_level,
+                        "policy": a.policy or run_policy,
+                        "success": bool(a.success),
+                        "object_id": int(a.object_id),
+                    }
+                    for a in tf.attempts
+                ],
+            }
+        )
+    rows, all_row, notes = _table(runs, None)
+    policies = {a["policy"] for r in runs for a in r["attempts"]}
+    policies |= {r["policy"] for r in runs if not r["attempts"]}
+    report: dict[str, Any] = {
+        "levels": rows,
+        "all": all_row,
+        "files": files,
+        "errors": errors,
+        "notes": notes,
+        "policies": {},
+    }
+    if len(policies) > 1:
+        for pol in sorted(policies):
+            p_rows, p_all, _ = _table(runs, pol)
+            report["policies"][pol] = {"levels": p_rows, "all": p_all}
+    return report
+
+
+def _rate(v: float | None) -> str:
+    return "n/a" if v is None else f"{100 * v:.2f}%"
+
+
+def _objects(row: dict[str, Any]) -> str:
+    total = row["objects_total"]
+    return f"{row['objects_grasped']}/{'n/a' if total is None else total}"
+
+
+def _rows_for_table(rep: dict[str, Any]) -> list[dict[str, Any]]:
+    if rep.get("policies"):
+        out = []
+        for p in rep["policies"].values():
+            out += p["levels"]
+        out.sort(key=lambda r: (_level_key(r["level"]), r["policy"]))
+        out += [p["all"] for p in rep["policies"].values()]
+        return out + [rep["all"]]
+    return [*rep["levels"], rep["all"]]
+
+
+def format_report(rep: dict[str, Any]) -> str:
+    """Markdown table like the paper's Table III (a Policy column when several policies)."""
+    multi = bool(rep.get("policies"))
+    head = ["Level", "Attempts", "Failed", "Success rate", "Objects grasped/total"]
+    if multi:
+        head.insert(1, "Policy")
+    lines = ["| " + " | ".join(head) + " |", "|" + "|".join("---" for _ in head) + "|"]
+    for r in _rows_for_table(rep):
+        cells = [
+            r["level"],
+            str(r["attempts"]),
+            str(r["failed"]),
+            _rate(r["success_rate"]),
+            _objects(r),
+        ]
+        if multi:
+            cells.insert(1, r["policy"])
+        lines.append("| " + " | ".join(cells) + " |")
+    if rep.get("errors"):
+        lines += ["", "Damaged or unreadable logs (their complete attempts are counted):"]
+        lines += [f"- `{e['path']}`: {e['error']}" for e in rep["errors"]]
+    if rep.get("notes"):
+        lines += ["", "Notes:"] + [f"- {n}" for n in rep["notes"]]
+    return "\n".join(lines) + "\n"
+
+
+def _write_atomic(path: Path, data: bytes) -> None:
+    """Write to a temporary file in the same folder, then rename over ``path``."""
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as f:
+            f.write(data)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def _csv_text(rep: dict[str, Any]) -> str:
+    buf = io.StringIO()
+    w = csv.DictWriter(buf, fieldnames=CSV_COLUMNS, lineterminator="\n")
+    w.writeheader()
+    for r in _rows_for_table(rep):
+        w.writerow({k: "" if r[k] is None else r[k] for k in CSV_COLUMNS})
+    return buf.getvalue()
+
+
+def _plot_png(rep: dict[str, Any]) -> bytes:
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    if rep.get("policies"):
+        series = {p: v["levels"] + [v["all"]] for p, v in rep["policies"].items()}
+    else:
+        series = {"": rep["levels"] + [rep["all"]]}
+    levels = sorted({r["level"] for rows in series.values() for r in rows if r["level"] != ALL})
+    levels = sorted(levels, key=_level_key) + [ALL]
+    fig = Figure(figsize=(max(4.0, 1.2 * len(levels) * max(1, len(series))), 3.5))
+    FigureCanvasAgg(fig)
+    ax = fig.add_subplot()
+    width = 0.8 / len(series)
+    for j, (name, rows) in enumerate(series.items()):
+        by = {r["level"]: r for r in rows}
+        xs = [i + (j - (len(series) - 1) / 2) * width for i in range(len(levels))]
+        ys = [100 * (by[lv]["success_rate"] or 0.0) if lv in by else 0.0 for lv in levels]
+        bars = ax.bar(xs, ys, width=width, label=name or None)
+        for b, lv in zip(bars, levels, strict=True):
+            if lv in by:
+                ax.annotate(
+                    f"{by[lv]['successes']}/{by[lv]['attempts']}",
+                    (b.get_x() + b.get_width() / 2, b.get_height()),
+                    ha="center",
+                    va="bottom",
+                    fontsize=7,
+                )
+    labels = [f"level {lv}" if _level_key(lv)[0] == 0 else lv for lv in levels]
+    ax.set_xticks(range(len(levels)), labels)
+    ax.set_ylim(0, 110)
+    ax.set_ylabel("success rate (%)")
+    ax.set_title("Suction grasp success per clutter level")
+    if len(series) > 1:
+        ax.legend(fontsize=7)
+    fig.tight_layout()
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=120)
+    return buf.getvalue()
+
+
+def write_report_files(rep: dict[str, Any], out_dir: str | Path) -> list[str]:
+    """report.md, report.csv and success_rate.png in ``out_dir`` (created), each written
+    atomically. Returns the paths."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    items = [
+        (out / "report.md", format_report(rep).encode()),
+        (out / "report.csv", _csv_text(rep).encode()),
+        (out / "success_rate.png", _plot_png(rep)),
+    ]
+    for path, data in items:
+        _write_atomic(path, data)
+    return [str(p) for p, _ in items]
+
+
+def report_json(rep: dict[str, Any]) -> str:
+    """The report as JSON text (for ``--json`` commands)."""
+    return json.dumps(rep, indent=2, sort_keys=True)

@@ -1,0 +1,542 @@
+"""MCAP logs of pick attempts, readable by Foxglove and ``ros2 bag``.
+
+One file is one run. The run's metadata is an MCAP metadata record named ``run``. Each
+:class:`~deploy.types.AttemptRecord` becomes a set of ROS 2 Jazzy messages (schema encoding
+``ros2msg`` with the full definition text, message encoding ``cdr``, profile ``ros2``), all
+in one MCAP chunk that is closed and flushed to disk before :meth:`TrialLogger.write`
+returns, so a crash loses at most the attempt in flight. ``/attempt/outcome`` is the last
+message of an attempt: an attempt counts as complete only once it has been read.
+
+Topics of one attempt (stamps in ns; frames as in ``deploy.types``)::
+
+    /head_camera/rgb/image_raw     sensor_msgs/msg/Image            rgb8
+    /head_camera/depth/image_raw   sensor_msgs/msg/Image            32FC1, metres
+    /head_camera/seg/image_raw     sensor_msgs/msg/Image            32SC1 (twin only)
+    /head_camera/rgb/camera_info   sensor_msgs/msg/CameraInfo
+    /joint_states                  sensor_msgs/msg/JointState
+    /cloud                         sensor_msgs/msg/PointCloud2      frame "world"
+    /grasp/candidates              geometry_msgs/msg/PoseArray      rank order, "world"
+    /grasp/scores                  std_msgs/msg/Float32MultiArray   same order
+    /grasp/chosen                  geometry_msgs/msg/PoseStamped    only if chosen >= 0
+    /plan/trajectory               trajectory_msgs/msg/JointTrajectory   if planned
+    /executed/trajectory           trajectory_msgs/msg/JointTrajectory   if executed
+    /vacuum/state                  std_msgs/msg/Bool                one per event (sealed)
+    /tf                            tf2_msgs/msg/TFMessage           rec.tf + camera, "world"
+    /attempt/outcome               std_msgs/msg/String              JSON, last
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import time
+from collections import defaultdict
+from dataclasses import dataclass, field
+from importlib.metadata import PackageNotFoundError, version
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from mcap.exceptions import EndOfFile
+from mcap.records import Channel, Footer, Message, Metadata, Schema
+from mcap.stream_reader import StreamReader
+from mcap.writer import CompressionType
+from mcap.writer import Writer as McapWriter
+
+from deploy import ros_msgs as rm
+from deploy.types import AttemptRecord, RobotObservation, VacuumEvent
+from sim.errors import SimError
+
+FORMAT = "sim-suction-trials/1"
+WORLD = "world"
+MCAP_MAGIC = b"\x89MCAP0\r\n"
+
+TOPIC_RGB = "/head_camera/rgb/image_raw"
+TOPIC_DEPTH = "/head_camera/depth/image_raw"
+TOPIC_SEG = "/head_camera/seg/image_raw"
+TOPIC_INFO = "/head_camera/rgb/camera_info"
+TOPIC_JOINTS = "/joint_states"
+TOPIC_CLOUD = "/cloud"
+TOPIC_CANDIDATES = "/grasp/candidates"
+TOPIC_SCORES = "/grasp/scores"
+TOPIC_CHOSEN = "/grasp/chosen"
+TOPIC_PLAN = "/plan/trajectory"
+TOPIC_EXECUTED = "/executed/trajectory"
+TOPIC_VACUUM = "/vacuum/state"
+TOPIC_TF = "/tf"
+TOPIC_OUTCOME = "/attempt/outcome"
+
+TOPIC_TYPES: dict[str, str] = {
+    TOPIC_RGB: "sensor_msgs/msg/Image",
+    TOPIC_DEPTH: "sensor_msgs/msg/Image",
+    TOPIC_SEG: "sensor_msgs/msg/Image",
+    TOPIC_INFO: "sensor_msgs/msg/CameraInfo",
+    TOPIC_JOINTS: "sensor_msgs/msg/JointState",
+    TOPIC_CLOUD: "sensor_msgs/msg/PointCloud2",
+    TOPIC_CANDIDATES: "geometry_msgs/msg/PoseArray",
+    TOPIC_SCORES: "std_msgs/msg/Float32MultiArray",
+    TOPIC_CHOSEN: "geometry_msgs/msg/PoseStamped",
+    TOPIC_PLAN: "trajectory_msgs/msg/JointTrajectory",
+    TOPIC_EXECUTED: "trajectory_msgs/msg/JointTrajectory",
+    TOPIC_VACUUM: "std_msgs/msg/Bool",
+    TOPIC_TF: "tf2_msgs/msg/TFMessage",
+    TOPIC_OUTCOME: "std_msgs/msg/String",
+}
+"""Every topic a trial log may hold, with its ROS 2 type."""
+
+_JSON_KEYS = "_json_keys"  #: metadata key listing the keys whose values are JSON text
+_VERSIONED = ("sim-suction", "sapien", "numpy", "mcap", "rosbags")
+
+
+class TrialLogError(SimError):
+    """A trial log cannot be opened, written or read."""
+
+
+def package_versions() -> dict[str, str]:
+    """Installed versions of the packages a trial depends on ("not installed" if absent)."""
+    out = {}
+    for name in _VERSIONED:
+        try:
+            out[name] = version(name)
+        except PackageNotFoundError:
+            out[name] = "not installed"
+    return out
+
+
+def encode_metadata(metadata: dict[str, Any]) -> dict[str, str]:
+    """MCAP metadata (str -> str) of a dict: strings as they are, anything else as JSON
+    text, the keys of the latter listed under ``_json_keys`` so :func:`decode_metadata`
+    gives the same dict back."""
+    out: dict[str, str] = {}
+    json_keys = []
+    for k, v in metadata.items():
+        if not isinstance(k, str):
+            raise TrialLogError(f"metadata keys must be str, got {k!r}")
+        if k == _JSON_KEYS:
+            raise TrialLogError(f"metadata key {_JSON_KEYS!r} is reserved")
+        if isinstance(v, str):
+            out[k] = v
+        else:
+            try:
+                out[k] = json.dumps(v, default=_json_default, sort_keys=True)
+            except (TypeError, ValueError) as e:
+                raise TrialLogError(f"metadata {k!r} is not JSON-serialisable: {e}") from e
+            json_keys.append(k)
+    out[_JSON_KEYS] = json.dumps(json_keys)
+    return out
+
+
+def decode_metadata(data: dict[str, str]) -> dict[str, Any]:
+    """Inverse of :func:`encode_metadata` (plain MCAP metadata passes through as strings)."""
+    data = dict(data)
+    json_keys = set(json.loads(data.pop(_JSON_KEYS, "[]")))
+    return {k: json.loads(v) if k in json_keys else v for k, v in data.items()}
+
+
+def _json_default(o: Any) -> Any:
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    if isinstance(o, np.generic):
+        return o.item()
+    if isinstance(o, Path):
+        return str(o)
+    raise TypeError(f"{type(o).__name__} is not JSON-serialisable")
+
+
+# ----------------------------------------------------------------------------- writing
+
+
+def attempt_messages(rec: AttemptRecord) -> list[tuple[str, Any, int]]:
+    """(topic, message, log time ns) of one attempt, in writing order, outcome last.
+
+    Pure: raises ValueError (from :mod:`deploy.ros_msgs`) on malformed data before anything
+    is written.
+    """
+    obs = rec.observation
+    t0 = int(rec.stamp_ns)
+    t_obs = int(obs.stamp_ns)
+    t_first = min(t0, t_obs)
+    t_decide = max(t0, t_obs)
+    h, w = obs.depth.shape[:2]
+    msgs: list[tuple[str, Any, int]] = [
+        (TOPIC_RGB, rm.to_rgb_image(obs.rgb, t_obs, obs.frame_id), t_obs),
+        (TOPIC_DEPTH, rm.to_depth_image(obs.depth, t_obs, obs.frame_id), t_obs),
+    ]
+    if obs.seg is not None:
+        msgs.append((TOPIC_SEG, rm.to_label_image(obs.seg, t_obs, obs.frame_id), t_obs))
+    msgs += [
+        (TOPIC_INFO, rm.to_camera_info(obs.K, w, h, t_obs, obs.frame_id), t_obs),
+        (TOPIC_JOINTS, rm.to_joint_state(obs.joint_names, obs.joint_positions, t_obs), t_obs),
+    ]
+    tf = {k: np.asarray(v, dtype=float) for k, v in rec.tf.items()}
+    tf_all = dict(tf)
+    tf_all.setdefault(obs.frame_id, np.asarray(obs.cam_to_world, dtype=float))
+    msgs.append((TOPIC_TF, rm.to_tf_message(tf_all, t_first, WORLD), t_first))
+    msgs.append(
+        (TOPIC_CLOUD, rm.to_point_cloud2(rec.cloud_points, rec.cloud_rgb, t_decide), t_decide)
+    )
+    k = len(rec.candidate_scores)
+    if len(rec.candidate_positions) != k or len(rec.candidate_objects) != k:
+        raise ValueError(
+            f"{len(rec.candidate_positions)} candidate positions, {k} scores and "
+            f"{len(rec.candidate_objects)} object ids: they must match"
+        )
+    msgs.append(
+        (
+            TOPIC_CANDIDATES,
+            rm.to_pose_array(rec.candidate_positions, rec.candidate_rotations, t_decide, WORLD),
+            t_decide,
+        )
+    )
+    msgs.append((TOPIC_SCORES, rm.to_float32_array(rec.candidate_scores, "rank"), t_decide))
+    if rec.chosen >= 0:
+        if rec.chosen >= k:
+            raise ValueError(f"chosen index {rec.chosen} is out of range for {k} candidates")
+        c = rec.chosen
+        pose = rm.to_pose_stamped(
+            rec.candidate_positions[c], t_decide, WORLD, rotation=rec.candidate_rotations[c]
+        )
+        msgs.append((TOPIC_CHOSEN, pose, t_decide))
+    if rec.planned is not None:
+        msgs.append((TOPIC_PLAN, rm.to_ros_joint_trajectory(rec.planned, t_decide), t_decide))
+    if rec.executed is not None:
+        msgs.append((TOPIC_EXECUTED, rm.to_ros_joint_trajectory(rec.executed, t_decide), t_decide))
+    t_last = t_decide
+    for ev in rec.vacuum:
+        t_ev = t0 + int(round(float(ev.t) * 1e9))
+        t_last = max(t_last, t_ev)
+        msgs.append((TOPIC_VACUUM, rm.to_bool(ev.sealed), t_ev))
+    outcome = {
+        "format": FORMAT,
+        "index": int(rec.index),
+        "stamp_ns": t0,
+        "success": bool(rec.success),
+        "reason": str(rec.reason),
+        "object_id": int(rec.object_id),
+        "object_name": str(rec.object_name),
+        "level": str(rec.level),
+        "scene": str(rec.scene),
+        "policy": str(rec.policy),
+        "timings": {str(k): float(v) for k, v in rec.timings.items()},
+        "chosen": int(rec.chosen),
+        "candidate_objects": [int(i) for i in np.asarray(rec.candidate_objects).reshape(-1)],
+        "vacuum_on": [bool(ev.on) for ev in rec.vacuum],
+        "vacuum_t": [float(ev.t) for ev in rec.vacuum],
+        "cam_to_world": np.asarray(obs.cam_to_world, dtype=float).tolist(),
+        "tf_frames": list(tf),
+        "cloud_has_rgb": rec.cloud_rgb is not None,
+    }
+    text = json.dumps(outcome, allow_nan=True)
+    msgs.append((TOPIC_OUTCOME, rm.to_string(text), t_last + 1))
+    return msgs
+
+
+class TrialLogger:
+    """Writes one run's attempts to an MCAP file (see the module docstring for the layout).
+
+    ``metadata`` (e.g. policy, level, num_objects, scene, seed, cup spec) is stored with the
+    package versions under the record name ``run``. An existing file is refused unless
+    ``overwrite``. ``fsync`` makes each attempt durable against power loss, not only crashes.
+    """
+
+    def __init__(
+        self,
+        path: str | Path,
+        metadata: dict[str, Any] | None = None,
+        *,
+        overwrite: bool = False,
+        fsync: bool = True,
+    ) -> None:
+        self.path = Path(path)
+        self.count = 0
+        self._fsync = fsync
+        self._closed = False
+        if self.path.exists() and not overwrite:
+            raise TrialLogError(f"{self.path} exists: choose a new log path or pass overwrite=True")
+        run = {"format": FORMAT, "created_ns": time.time_ns(), **(metadata or {})}
+        run.setdefault("package_versions", package_versions())
+        encoded = encode_metadata(run)
+        try:
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            self._stream = open(self.path, "wb")
+        except OSError as e:
+            raise TrialLogError(f"cannot create trial log {self.path}: {e}") from e
+        # A chunk per attempt: the size bound is never reached within one attempt,
+        # flush() closes the chunk. mcap < 1.6 lacks flush(): then a chunk per message.
+        self._has_flush = hasattr(McapWriter, "flush")
+        self._writer = McapWriter(
+            self._stream,
+            chunk_size=1 << 30 if self._has_flush else 0,
+            compression=CompressionType.ZSTD,
+        )
+        self._writer.start(profile="ros2", library=f"sim-suction {FORMAT}")
+        self._schemas: dict[str, int] = {}
+        self._channels: dict[str, int] = {}
+        self._writer.add_metadata("run", encoded)
+        self._sync()
+
+    def _sync(self) -> None:
+        if self._has_flush:
+            self._writer.flush()
+        self._stream.flush()
+        if self._fsync:
+            os.fsync(self._stream.fileno())
+
+    def _channel(self, topic: str) -> int:
+        cid = self._channels.get(topic)
+        if cid is None:
+            typename = TOPIC_TYPES[topic]
+            sid = self._schemas.get(typename)
+            if sid is None:
+                sid = self._writer.register_schema(
+                    typename, "ros2msg", rm.msgdef_text(typename).encode()
+                )
+                self._schemas[typename] = sid
+            cid = self._writer.register_channel(topic, "cdr", sid)
+            self._channels[topic] = cid
+        return cid
+
+    def write(self, rec: AttemptRecord) -> None:
+        """Append one attempt and flush it to disk (all its messages in one chunk)."""
+        if self._closed:
+            raise TrialLogError(f"{self.path} is closed: open a new TrialLogger to log more")
+        try:
+            encoded = [
+                (topic, rm.serialize(msg, TOPIC_TYPES[topic]), t)
+                for topic, msg, t in attempt_messages(rec)
+            ]
+        except ValueError as e:
+            raise TrialLogError(f"attempt {rec.index} cannot be logged: {e}") from e
+        seq = defaultdict(int)
+        for topic, data, t in encoded:
+            cid = self._channel(topic)
+            self._writer.add_message(
+                cid, log_time=t, data=data, publish_time=t, sequence=seq[topic]
+            )
+            seq[topic] += 1
+        self._sync()
+        self.count += 1
+
+    def close(self) -> None:
+        """Write the MCAP summary and footer and close the file (idempotent)."""
+        if self._closed:
+            return
+        self._closed = True
+        try:
+            self._writer.finish()
+            self._stream.flush()
+            if self._fsync:
+                os.fsync(self._stream.fileno())
+        finally:
+            self._stream.close()
+
+    def __enter__(self) -> TrialLogger:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+# ----------------------------------------------------------------------------- reading
+
+
+@dataclass
+class TrialFile:
+    """What :func:`read_trials` recovered from one log."""
+
+    metadata: dict[str, Any]
+    attempts: list[AttemptRecord]
+    intact: bool  #: the whole file was read, up to and including the MCAP footer
+    error: str | None = None  #: what went wrong when not intact
+    topics: set[str] = field(default_factory=set)
+    path: str = ""
+
+
+def _rebuild(msgs: dict[str, list[Any]], out: dict[str, Any]) -> AttemptRecord:
+    """An AttemptRecord from one attempt's decoded messages and its outcome JSON."""
+
+    def one(topic: str, required: bool = True) -> Any:
+        got = msgs.get(topic, [])
+        if not got:
+            if required:
+                raise ValueError(f"attempt {out.get('index')} has no {topic} message")
+            return None
+        return got[-1]
+
+    rgb_msg = one(TOPIC_RGB)
+    stamp, frame = rm.from_header(rgb_msg.header)
+    K, _, _ = rm.from_camera_info(one(TOPIC_INFO))
+    js = rm.from_joint_state(one(TOPIC_JOINTS))
+    seg_msg = one(TOPIC_SEG, required=False)
+    obs = RobotObservation(
+        rgb=rm.from_rgb_image(rgb_msg),
+        depth=rm.from_depth_image(one(TOPIC_DEPTH)),
+        K=K,
+        cam_to_world=np.array(out["cam_to_world"], dtype=float),
+        joint_names=js.names,
+        joint_positions=js.positions,
+        stamp_ns=stamp,
+        seg=None if seg_msg is None else rm.from_label_image(seg_msg),
+        frame_id=frame,
+    )
+    points, colours = rm.from_point_cloud2(one(TOPIC_CLOUD))
+    positions, rotations = rm.from_pose_array(one(TOPIC_CANDIDATES))
+    scores = rm.from_float32_array(one(TOPIC_SCORES))
+    objects = np.array(out["candidate_objects"], dtype=np.int64)
+    if not len(positions) == len(scores) == len(objects):
+        raise ValueError(
+            f"attempt {out['index']}: {len(positions)} candidates, {len(scores)} scores, "
+            f"{len(objects)} object ids"
+        )
+    tf_all = rm.from_tf_message(one(TOPIC_TF), parent=WORLD)
+    missing = [f for f in out["tf_frames"] if f not in tf_all]
+    if missing:
+        raise ValueError(f"attempt {out['index']}: /tf lacks frames {missing}")
+    sealed = [rm.from_bool(m) for m in msgs.get(TOPIC_VACUUM, [])]
+    if len(sealed) != len(out["vacuum_on"]):
+        raise ValueError(
+            f"attempt {out['index']}: {len(sealed)} /vacuum/state messages for "
+            f"{len(out['vacuum_on'])} vacuum events"
+        )
+    plan, executed = one(TOPIC_PLAN, False), one(TOPIC_EXECUTED, False)
+    return AttemptRecord(
+        index=int(out["index"]),
+        stamp_ns=int(out["stamp_ns"]),
+        observation=obs,
+        cloud_points=points,
+        cloud_rgb=colours if out.get("cloud_has_rgb", colours is not None) else None,
+        candidate_positions=positions,
+        candidate_rotations=rotations,
+        candidate_scores=scores,
+        candidate_objects=objects,
+        chosen=int(out["chosen"]),
+        planned=None if plan is None else rm.from_ros_joint_trajectory(plan),
+        executed=None if executed is None else rm.from_ros_joint_trajectory(executed),
+        vacuum=[
+            VacuumEvent(t=float(t), on=bool(on), sealed=s)
+            for t, on, s in zip(out["vacuum_t"], out["vacuum_on"], sealed, strict=True)
+        ],
+        tf={f: tf_all[f] for f in out["tf_frames"]},
+        success=bool(out["success"]),
+        reason=str(out["reason"]),
+        object_id=int(out["object_id"]),
+        object_name=str(out.get("object_name", "")),
+        level=str(out.get("level", "")),
+        scene=str(out.get("scene", "")),
+        policy=str(out.get("policy", "")),
+        timings={str(k): float(v) for k, v in out.get("timings", {}).items()},
+    )
+
+
+class _Truncated(EndOfFile):
+    def __init__(self, pos: int, need: int, left: int) -> None:
+        super().__init__(f"a record at byte {pos} needs {need} bytes but only {left} remain")
+
+
+class _BoundedFile:
+    """A binary file whose reads past the end raise :class:`_Truncated` instead of coming
+    back short (and before a damaged length can make the reader allocate gigabytes)."""
+
+    def __init__(self, f: Any, size: int) -> None:
+        self._f, self._size = f, size
+
+    def read(self, n: int = -1) -> bytes:
+        pos = self._f.tell()
+        left = self._size - pos
+        if n < 0:
+            n = left
+        if n > left:
+            raise _Truncated(pos, n, left)
+        return self._f.read(n)
+
+
+def _check_mcap(p: Path) -> None:
+    if not p.exists():
+        raise TrialLogError(f"trial log {p} does not exist: check the path (and the run's --log)")
+    if not p.is_file():
+        raise TrialLogError(f"trial log {p} is not a file: pass the .mcap file itself")
+    with open(p, "rb") as f:
+        head = f.read(len(MCAP_MAGIC))
+    if head != MCAP_MAGIC:
+        raise TrialLogError(
+            f"{p} is not an MCAP file (no MCAP magic at the start): pass a log written by "
+            "deploy.trial_log.TrialLogger"
+        )
+
+
+def read_trials(path: str | Path) -> TrialFile:
+    """Every complete attempt of a trial log (one whose ``/attempt/outcome`` was read).
+
+    A truncated or corrupt file does not raise: the attempts before the damage come back
+    with ``intact=False`` and ``error`` saying what happened. A missing or non-MCAP path
+    raises :class:`TrialLogError`.
+    """
+    p = Path(path)
+    _check_mcap(p)
+    metadata: dict[str, Any] = {}
+    attempts: list[AttemptRecord] = []
+    topics: set[str] = set()
+    problems: list[str] = []
+    schemas: dict[int, Schema] = {}
+    channels: dict[int, Channel] = {}
+    pending: dict[str, list[Any]] = defaultdict(list)
+    footer = False
+    fatal: str | None = None
+
+    def where() -> str:
+        if not attempts:
+            return "before the first complete attempt"
+        return f"after {len(attempts)} complete attempt(s) (last index {attempts[-1].index})"
+
+    with open(p, "rb") as f:
+        size = os.fstat(f.fileno()).st_size
+        reader = StreamReader(_BoundedFile(f, size), validate_crcs=True, record_size_limit=None)
+        try:
+            for record in reader.records:
+                if isinstance(record, Schema):
+                    schemas[record.id] = record
+                elif isinstance(record, Channel):
+                    channels[record.id] = record
+                    topics.add(record.topic)
+                elif isinstance(record, Metadata) and record.name == "run":
+                    metadata.update(decode_metadata(record.metadata))
+                elif isinstance(record, Footer):
+                    footer = True
+                elif isinstance(record, Message):
+                    ch = channels.get(record.channel_id)
+                    if ch is None:
+                        raise ValueError(f"message on unknown channel {record.channel_id}")
+                    schema = schemas.get(ch.schema_id)
+                    if schema is None or ch.topic not in TOPIC_TYPES:
+                        continue  # not ours: keep the file readable with extra topics
+                    pending[ch.topic].append(rm.deserialize(record.data, schema.name))
+                    if ch.topic == TOPIC_OUTCOME:
+                        msgs, pending = pending, defaultdict(list)
+                        try:
+                            out = json.loads(rm.from_string(msgs[TOPIC_OUTCOME][-1]))
+                            attempts.append(_rebuild(msgs, out))
+                        except (ValueError, KeyError, TypeError) as e:
+                            problems.append(f"attempt skipped {where()}: {e}")
+        except EndOfFile as e:
+            if not footer:
+                cut = f" ({e})" if str(e) else ""
+                fatal = (
+                    f"file truncated {where()}: it ends without the MCAP footer{cut}; the "
+                    "writer crashed, was killed or is still writing"
+                )
+            else:
+                fatal = "file truncated in its final magic bytes; all attempts were read"
+        except Exception as e:  # a damaged file must not raise
+            fatal = f"file corrupt {where()}: {type(e).__name__}: {e}"
+    if fatal is not None and any(pending.values()):
+        n = sum(len(v) for v in pending.values())
+        fatal += f"; {n} message(s) of an unfinished attempt were dropped"
+    errors = problems + ([fatal] if fatal else [])
+    return TrialFile(
+        metadata=metadata,
+        attempts=attempts,
+        intact=footer and not errors,
+        error="; ".join(errors) if errors else None,
+        topics=topics,
+        path=str(p),
+    )

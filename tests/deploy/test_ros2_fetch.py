@@ -1,0 +1,329 @@
+"""Ros2Fetch without ROS: config, the rclpy-missing error and the pure adapters."""
+
+from __future__ import annotations
+
+import array
+import sys
+
+import numpy as np
+import pytest
+from rosbags.interfaces import Nodetype
+
+from deploy import ros_msgs as rm
+from deploy.ros2_fetch import (
+    DEFAULT_CONFIG,
+    RCLPY_MISSING,
+    JointLimit,
+    JointStateCache,
+    Ros2Config,
+    Ros2Fetch,
+    RosConfigError,
+    RosTimeoutError,
+    RosUnavailableError,
+    check_start,
+    check_trajectory,
+    fill_message,
+    from_ros_message,
+    interpret_result,
+    load_ros2_config,
+    match_frames,
+    observation_from_ros,
+    to_plain,
+    trajectory_from_samples,
+)
+from deploy.types import JointTrajectory
+from sim.errors import SimError
+
+# --------------------------------------------------------------------- rclpy-like messages
+
+_TYPECODES = {
+    "float64": "d",
+    "float32": "f",
+    "int8": "b",
+    "uint8": "B",
+    "int16": "h",
+    "uint16": "H",
+    "int32": "i",
+    "uint32": "I",
+    "int64": "q",
+    "uint64": "Q",
+}
+
+
+def rclpy_like(typename: str):
+    """A message class shaped like rclpy's: numeric sequences as array.array, fixed arrays as
+    numpy, nested messages pre-built, everything else lists; no rosbags class involved."""
+    msgdef = rm.TYPESTORE.get_msgdef(typename)
+
+    class Msg:
+        def __init__(self):
+            for name, (kind, detail) in msgdef.fields:
+                if kind == Nodetype.BASE:
+                    base = detail[0]
+                    value = "" if base == "string" else False if base == "bool" else 0
+                elif kind == Nodetype.NAME:
+                    value = rclpy_like(detail)()
+                else:
+                    (sub_kind, sub), count = detail
+                    numeric = sub_kind == Nodetype.BASE and sub[0] in _TYPECODES
+                    if kind == Nodetype.ARRAY and numeric:
+                        value = np.zeros(count, dtype=sub[0])
+                    elif numeric:
+                        value = array.array(_TYPECODES[sub[0]])
+                    else:
+                        value = []
+                setattr(self, name, value)
+
+    Msg.__name__ = typename.rsplit("/", 1)[1]
+    return Msg
+
+
+def new_rclpy_like(typename: str):
+    return rclpy_like(typename)()
+
+
+def through_rclpy(msg):
+    """rosbags msg -> rclpy-like msg -> rosbags msg."""
+    target = fill_message(new_rclpy_like(msg.__msgtype__), msg, new_rclpy_like)
+    return target, from_ros_message(target, msg.__msgtype__)
+
+
+# --------------------------------------------------------------------- config
+
+
+def test_config_defaults_match_shipped_yaml():
+    cfg = load_ros2_config()
+    assert cfg == Ros2Config()
+    assert cfg.depth_topic == "/head_camera/depth_registered/image_raw"
+    assert cfg.arm_action == "/arm_with_torso_controller/follow_joint_trajectory"
+    assert cfg.camera_frame == "head_camera_rgb_optical_frame"
+    assert cfg.arm_joints[0] == "torso_lift_joint" and len(cfg.arm_joints) == 8
+    assert cfg.joint_limits["upperarm_roll_joint"].lower is None
+    assert DEFAULT_CONFIG.is_file()
+
+
+def test_config_overrides(tmp_path):
+    p = tmp_path / "robot.yaml"
+    p.write_text(
+        "vacuum_command_topic: /suction/cmd\n"
+        "observe_timeout_s: 2\n"
+        "joint_limits:\n  shoulder_pan_joint: {lower: -1.0, upper: 1.0, velocity: 0.5}\n"
+    )
+    cfg = load_ros2_config(p)
+    assert cfg.vacuum_command_topic == "/suction/cmd"
+    assert cfg.observe_timeout_s == 2.0
+    assert cfg.joint_limits["shoulder_pan_joint"] == JointLimit(-1.0, 1.0, 0.5)
+    # untouched keys keep the defaults
+    assert cfg.vacuum_state_topic == "/vacuum/state"
+    assert cfg.joint_limits["elbow_flex_joint"] == Ros2Config().joint_limits["elbow_flex_joint"]
+
+
+@pytest.mark.parametrize(
+    "text,match",
+    [
+        ("rgb_topc: /x\n", "unknown keys"),
+        ("observe_timeout_s: soon\n", "number"),
+        ("arm_joints: torso_lift_joint\n", "list of joint names"),
+        ("arm_joints: [a_new_joint]\n", "no joint_limits"),
+        ("joint_limits: {wrist_flex_joint: {lower: 1, upper: 0, velocity: 1}}\n", "inconsistent"),
+        ("- a\n- b\n", "mapping"),
+        ("rgb_topic: [unclosed\n", "not valid YAML"),
+    ],
+)
+def test_config_errors(tmp_path, text, match):
+    p = tmp_path / "bad.yaml"
+    p.write_text(text)
+    with pytest.raises(RosConfigError, match=match):
+        load_ros2_config(p)
+
+
+def test_config_missing_file(tmp_path):
+    with pytest.raises(RosConfigError, match="does not exist"):
+        load_ros2_config(tmp_path / "nope.yaml")
+
+
+# --------------------------------------------------------------------- no rclpy
+
+
+def test_constructing_without_rclpy_raises(monkeypatch):
+    monkeypatch.setitem(sys.modules, "rclpy", None)  # import rclpy -> ImportError
+    with pytest.raises(RosUnavailableError) as e:
+        Ros2Fetch()
+    assert str(e.value) == RCLPY_MISSING
+    assert "rclpy not found: run inside a sourced ROS 2 Jazzy environment" in str(e.value)
+    assert "does not come from pip" in str(e.value)
+    assert issubclass(RosUnavailableError, SimError)
+
+
+@pytest.mark.ros
+def test_constructs_and_closes_with_rclpy():
+    with Ros2Fetch() as robot:
+        assert robot.joint_names == Ros2Config().arm_joints
+
+
+# --------------------------------------------------------------------- adapters
+
+
+def test_adapters_round_trip_image_through_rclpy_shapes():
+    rgb = np.arange(4 * 5 * 3, dtype=np.uint8).reshape(4, 5, 3)
+    msg = rm.to_rgb_image(rgb, 1_500_000_000_000, "head_camera_rgb_optical_frame")
+    target, back = through_rclpy(msg)
+    assert isinstance(target.data, array.array) and target.data.typecode == "B"
+    assert (target.header.stamp.sec, target.header.frame_id) == (
+        1500,
+        "head_camera_rgb_optical_frame",
+    )
+    assert rm.serialize(back) == rm.serialize(msg)
+    assert np.array_equal(rm.from_rgb_image(back), rgb)
+
+
+@pytest.mark.parametrize(
+    "msg",
+    [
+        rm.to_camera_info(np.array([[500.0, 0, 320], [0, 500, 240], [0, 0, 1]]), 640, 480, 3, "c"),
+        rm.to_joint_state(["a", "b"], [0.5, -0.25], 9, velocities=[1.0, 2.0]),
+        rm.to_point_cloud2(np.ones((4, 3), np.float32), np.full((4, 3), 7, np.uint8), 2),
+        rm.to_tf_message({"base_link": np.eye(4)}, 4, "world"),
+        rm.to_bool(True),
+        rm.to_float32_array(np.array([0.5, 0.25], np.float32)),
+        rm.to_pose_array(np.zeros((2, 3)), np.stack([np.eye(3)] * 2), 1),
+    ],
+    ids=lambda m: m.__msgtype__,
+)
+def test_adapters_round_trip_bytes(msg):
+    target, back = through_rclpy(msg)
+    assert rm.serialize(back) == rm.serialize(msg)
+    # a rosbags message and a plain dict are accepted as sources too
+    assert rm.serialize(from_ros_message(msg, msg.__msgtype__)) == rm.serialize(msg)
+    assert rm.serialize(from_ros_message(to_plain(msg), msg.__msgtype__)) == rm.serialize(msg)
+
+
+def test_trajectory_goal_through_rclpy_shapes():
+    traj = JointTrajectory(
+        ["torso_lift_joint", "shoulder_pan_joint"],
+        np.array([0.0, 0.5, 1.25]),
+        np.array([[0.1, 0.0], [0.12, 0.2], [0.15, 0.4]]),
+        np.zeros((3, 2)),
+        np.zeros((3, 2)),
+    )
+    target, back = through_rclpy(rm.to_ros_joint_trajectory(traj))
+    assert len(target.points) == 3 and isinstance(target.points[1].positions, array.array)
+    assert target.points[2].time_from_start.nanosec == 250_000_000
+    out = rm.from_ros_joint_trajectory(back)
+    assert np.array_equal(out.positions, traj.positions)
+    np.testing.assert_allclose(out.times, traj.times)
+
+
+def test_camera_info_fixed_arrays_stay_numpy():
+    K = np.array([[500.0, 0, 320], [0, 500, 240], [0, 0, 1]])
+    target, _ = through_rclpy(rm.to_camera_info(K, 640, 480, 0, "c"))
+    assert isinstance(target.k, np.ndarray) and target.k.dtype == np.float64
+    assert target.k.reshape(3, 3).tolist() == K.tolist()
+    assert isinstance(target.d, array.array) and list(target.d) == [0.0] * 5
+
+
+def test_observation_from_rclpy_shaped_messages():
+    rng = np.random.default_rng(1)
+    rgb = rng.integers(0, 256, (6, 8, 3), dtype=np.uint8)
+    depth_mm = rng.integers(400, 3000, (6, 8)).astype("<u2")
+    depth_msg = rm.to_depth_image(depth_mm / 1000.0, 0, "cam", encoding="16UC1")
+    cam = np.eye(4)
+    cam[:3, 3] = [0.2, 0.0, 1.1]
+    msgs = [
+        rm.to_rgb_image(rgb, 5_000, "cam"),
+        depth_msg,
+        rm.to_camera_info(np.array([[10.0, 0, 4], [0, 10, 3], [0, 0, 1]]), 8, 6, 5_000, "cam"),
+        rm.to_transform_stamped(cam, "cam", "base_link", 5_000),
+    ]
+    rgb_t, depth_t, info_t, tf_t = (through_rclpy(m)[0] for m in msgs)
+    obs = observation_from_ros(rgb_t, depth_t, info_t, tf_t, ["a", "b"], np.array([1.0, 2.0]))
+    assert np.array_equal(obs.rgb, rgb)
+    np.testing.assert_allclose(obs.depth, depth_mm / 1000.0, rtol=1e-6)  # mm -> m
+    np.testing.assert_allclose(obs.cam_to_world, cam)
+    assert obs.stamp_ns == 5_000 and obs.joint_positions.tolist() == [1.0, 2.0]
+
+
+# --------------------------------------------------------------------- pure helpers
+
+
+def test_joint_state_cache_merges_partial_messages():
+    cache = JointStateCache()
+    cache.update(rm.from_joint_state(rm.to_joint_state(["a", "b"], [1.0, 2.0], 10)))
+    assert not cache.has(["a", "c"])
+    with pytest.raises(RosTimeoutError, match=r"\['c'\]"):
+        cache.positions(["a", "c"])
+    cache.update(rm.from_joint_state(rm.to_joint_state(["c", "a"], [3.0, 1.5], 20)))
+    assert cache.positions(["c", "b", "a"]).tolist() == [3.0, 2.0, 1.5]
+    assert cache.stamp(["a", "b"]) == 10
+
+
+def test_match_frames_picks_newest_synchronised_pair():
+    rgb = [100, 200, 300]
+    depth = [195, 310, 90]
+    assert match_frames(rgb, depth, 15) == (2, 1)
+    assert match_frames(rgb, depth, 9) == (1, 0)  # 300 has no depth within 9 ns
+    assert match_frames(rgb, depth, 1) is None
+    assert match_frames(rgb, [], 100) is None
+
+
+def test_trajectory_from_samples_differentiates():
+    t = [2_000_000_000 + k * 10_000_000 for k in range(11)]  # 100 Hz, out of order below
+    q = [np.array([0.5 * k * 0.01, 1.0]) for k in range(11)]
+    order = [3, 0, 1, 2, 4, 5, 6, 7, 8, 10, 9]
+    traj = trajectory_from_samples(["a", "b"], [t[i] for i in order], [q[i] for i in order])
+    np.testing.assert_allclose(traj.times, np.arange(11) * 0.01, atol=1e-12)
+    np.testing.assert_allclose(traj.velocities[:, 0], 0.5, atol=1e-9)
+    np.testing.assert_allclose(traj.velocities[:, 1], 0.0, atol=1e-12)
+    np.testing.assert_allclose(traj.accelerations, 0.0, atol=1e-6)
+    assert len(trajectory_from_samples(["a"], [], [])) == 0
+
+
+def _arm_traj(cfg: Ros2Config, v_pan: float = 0.5) -> JointTrajectory:
+    n = len(cfg.arm_joints)
+    t = np.array([0.0, 1.0])
+    q = np.zeros((2, n))
+    q[:, 0] = 0.1
+    q[1, 1] = v_pan
+    v = np.zeros((2, n))
+    v[:, 1] = v_pan
+    return JointTrajectory(list(cfg.arm_joints), t, q, v, np.zeros((2, n)))
+
+
+def test_check_trajectory_limits():
+    cfg = Ros2Config()
+    assert check_trajectory(_arm_traj(cfg), cfg) == []
+    fast = check_trajectory(_arm_traj(cfg, v_pan=1.3), cfg)
+    assert any("shoulder_pan_joint moves at 1.3000" in p and "1.256" in p for p in fast)
+    low = _arm_traj(cfg)
+    low.positions[:, 0] = -0.01
+    assert any("torso_lift_joint goes to -0.0100, below" in p for p in check_trajectory(low, cfg))
+    wrong = _arm_traj(cfg)
+    wrong.joint_names = ["head_pan_joint"] + wrong.joint_names[1:]
+    assert "not the controller's" in check_trajectory(wrong, cfg)[0]
+    stuck = _arm_traj(cfg)
+    stuck.times = np.array([0.0, 0.0])
+    assert any("strictly increase" in p for p in check_trajectory(stuck, cfg))
+    bad = _arm_traj(cfg)
+    bad.positions[1, 2] = np.nan
+    assert check_trajectory(bad, cfg) == ["trajectory positions are not all finite"]
+    # continuous joints have no position limit
+    roll = _arm_traj(cfg)
+    roll.positions[:, cfg.arm_joints.index("wrist_roll_joint")] = 10.0
+    assert check_trajectory(roll, cfg) == []
+
+
+def test_check_start():
+    cfg = Ros2Config()
+    traj = _arm_traj(cfg)
+    assert check_start(traj, traj.positions[0] + 0.01, 0.05) is None
+    current = traj.positions[0].copy()
+    current[3] += 0.2
+    msg = check_start(traj, current, 0.05)
+    assert msg is not None and "upperarm_roll_joint" in msg and "0.2000" in msg
+
+
+def test_interpret_result():
+    assert interpret_result(4, 0) == (True, "")
+    ok, why = interpret_result(6, -4, "elbow off path")
+    assert not ok and why == "controller aborted: path tolerance violated (elbow off path)"
+    assert interpret_result(5, 0) == (False, "controller canceled")
