@@ -245,23 +245,10 @@ def attempt(
         )
     t = time.perf_counter()
     q_now = robot.joint_positions()
-    plan, chosen, why = None, -1, []
     scene = CollisionScene(pobs.points, pobs.instance)
-    for i in range(min(cfg.top_k, len(grasps))):
-        oid = int(grasps.object_id[i])
-        res = planner.plan_pick(
-            q_now,
-            robot.home,
-            grasps.position[i],
-            grasps.rotation[i],
-            scene,
-            oid,
-            np.array(robot.cfg.drop_xyz),
-        )
-        if isinstance(res, PickPlan):
-            plan, chosen = res, i
-            break
-        why.append(res.reason)
+    plan, chosen, why = plan_first(
+        planner, q_now, robot.home, grasps, scene, np.array(robot.cfg.drop_xyz), cfg.top_k
+    )
     timings["plan"] = time.perf_counter() - t
     if plan is None:
         return AttemptRecord(
@@ -343,6 +330,21 @@ def attempt(
         timings=timings,
         **base,
     )
+
+
+def plan_first(planner: Planner, q_now, home, grasps, scene, drop, top_k: int):
+    """The first of the ranked ``grasps`` that can be planned (the paper's next-best order):
+    (plan, its index, the reasons the ones before it failed); (None, -1, reasons) if none."""
+    why = []
+    for i in range(min(top_k, len(grasps))):
+        oid = int(grasps.object_id[i])
+        res = planner.plan_pick(
+            q_now, home, grasps.position[i], grasps.rotation[i], scene, oid, drop
+        )
+        if isinstance(res, PickPlan):
+            return res, i, why
+        why.append(res.reason)
+    return None, -1, why
 
 
 def _object_z(robot, oid: int) -> float | None:

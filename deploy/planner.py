@@ -42,7 +42,7 @@ class PlanConfig:
     pregrasp: float = 0.10  #: m back from the contact along the approach
     press: float = 0.004  #: m pressed into the surface to seal
     lift: float = 0.15  #: m straight up after sealing
-    via_height: float = 0.15  #: m above the pre-grasp for the transit's via point
+    via_heights: tuple[float, ...] = (0.15, 0.30)  #: m above the pre-grasp, via points tried
     line_tol: float = 0.004  #: m of tip deviation allowed on straight segments
     slow: float = 0.25  #: velocity scale on the straight segments
     dt: float = 1.0 / 60.0  #: s between trajectory samples
@@ -243,9 +243,13 @@ class Planner:
         q_pre = self.solve(p_pre, a, q_now, q_home)
         if q_pre is None:
             return PlanFailure("pre-grasp unreachable (no IK solution)", time.perf_counter() - t0)
-        # a via point above the pre-grasp keeps the transit clear of the table and the pile
-        q_via = self.solve(p_pre + np.array([0.0, 0.0, cfg.via_height]), a, q_pre)
-        if q_via is None:
+        # via points above the pre-grasp keep the transit clear of the table and the pile
+        vias = []
+        for h in cfg.via_heights:
+            qv = self.solve(p_pre + np.array([0.0, 0.0, h]), a, q_pre)
+            if qv is not None:
+                vias.append(qv)
+        if not vias:
             return PlanFailure(
                 "via point above the pre-grasp unreachable", time.perf_counter() - t0
             )
@@ -265,9 +269,7 @@ class Planner:
             return JointTrajectory.concat(parts)
 
         segs = {
-            "transit": JointTrajectory.concat(
-                [self.segment(q_now, q_via), self.segment(q_via, q_pre)]
-            ),
+            "transit": None,
             "approach": chain([q_pre, *approach], cfg.slow),
             "lift": chain([approach[-1], *lift], cfg.slow),
             "place": self.segment(lift[-1], q_drop),
@@ -276,8 +278,18 @@ class Planner:
         t_rk = time.perf_counter() - t0 - t_ik
         # near the contact the cup and tool touch the target by design
         near = (p, 0.03)
+        why = None
+        for q_via in vias:  # the first via point whose transit is clear
+            transit = JointTrajectory.concat(
+                [self.segment(q_now, q_via), self.segment(q_via, q_pre)]
+            )
+            why = self.collides(transit, scene)
+            if why is None:
+                segs["transit"] = transit
+                break
+        if segs["transit"] is None:
+            return PlanFailure(f"transit: {why}", time.perf_counter() - t0)
         for name, excl, skip in (
-            ("transit", (None, None), False),
             ("approach", (target, near), True),
             ("lift", (target, near), True),
             ("place", (target, None), False),

@@ -147,6 +147,8 @@ class SimFetch:
         self.sim_time = 0.0
         self._steps = 0
         self._video = None
+        #: called after every physics step with the twin (safety monitors, tests, UIs)
+        self.step_callbacks: list = []
         self.video_marker: tuple[np.ndarray, np.ndarray] | None = None
         for _ in range(round(0.3 / cfg.timestep)):  # let the arm reach its pose, objects rest
             self._step()
@@ -275,6 +277,8 @@ class SimFetch:
             self._update_vacuum()
         if self._video is not None and self._steps % self._video["every"] == 0:
             self._capture()
+        for cb in self.step_callbacks:
+            cb(self)
 
     # ----------------------------------------------------------------- video
     def start_video(self, path, fps: int = 15, width: int = 480, height: int = 360) -> None:

@@ -1,0 +1,104 @@
+"""The suction Fetch model: URDF patch, FK against pytorch-kinematics, IK, limits."""
+
+from __future__ import annotations
+
+import xml.etree.ElementTree as ET
+
+import numpy as np
+import pytest
+import pytorch_kinematics as pk
+import torch
+
+from deploy.fetch_model import ARM_JOINTS, FLANGE_X, TIP_LINK, suction_fetch
+from deploy.kinematics import FetchKinematics
+from deploy.limits import LimitError, check_trajectory, load_limits
+from deploy.types import JointTrajectory
+from sim.suction.cup import load_cup
+
+CUP = load_cup("bellows_15mm")
+
+
+@pytest.fixture(scope="module")
+def model():
+    return suction_fetch(CUP)
+
+
+@pytest.fixture(scope="module")
+def kin(model):
+    lim = load_limits(model.urdf, ARM_JOINTS)
+    base = np.eye(4)
+    base[:3, 3] = [-0.58, 0.0, -0.72]
+    return FetchKinematics(model, base, lim.bounds), lim
+
+
+def test_urdf_patch_replaces_the_gripper_by_the_cup(model):
+    root = ET.parse(model.urdf).getroot()
+    links = {ln.get("name") for ln in root.iter("link")}
+    joints = {j.get("name"): j for j in root.iter("joint")}
+    assert "r_gripper_finger_link" not in links and "l_gripper_finger_joint" not in joints
+    assert "root_x_axis_joint" not in joints  # the base is fixed in the world
+    assert {TIP_LINK, "suction_cup_link"} <= links
+    cyl = [c for c in root.iter("cylinder")]
+    assert any(abs(float(c.get("radius")) - CUP.radius) < 1e-9 for c in cyl)
+    assert model.tip_offset == pytest.approx(FLANGE_X + CUP.tool_length + CUP.height)
+    # every mesh path is absolute and exists
+    for m in root.iter("mesh"):
+        assert m.get("filename").startswith("/")
+    # another cup gives another file
+    assert suction_fetch(load_cup("bellows_25mm")).urdf != model.urdf
+
+
+def test_numpy_fk_and_jacobian_match_pytorch_kinematics(model, kin):
+    k, lim = kin
+    chain = pk.build_serial_chain_from_urdf(model.urdf.read_text().encode(), TIP_LINK, "base_link")
+    chain = chain.to(dtype=torch.float64)
+    q = np.random.default_rng(0).uniform(lim.lower, lim.upper, (6, 8))
+    ref = k.base @ chain.forward_kinematics(torch.tensor(q)).get_matrix().numpy()
+    assert np.abs(k.fk(q) - ref).max() < 1e-7
+    jac, _ = k.jacobian(q[:2])
+    ref_j = chain.jacobian(torch.tensor(q[:2])).numpy()
+    r = k.base[:3, :3]
+    assert np.abs(jac[:, :3] - r @ ref_j[:, :3]).max() < 1e-7
+
+
+def test_ik_reaches_a_table_point_top_down_within_limits(kin):
+    k, lim = kin
+    rng = np.random.default_rng(1)
+    seeds = rng.uniform(lim.lower, lim.upper, (48, 8))
+    res = k.ik(np.array([0.0, 0.1, 0.05]), np.array([0.0, 0.0, -1.0]), seeds)
+    assert res.q is not None
+    tip = k.fk(res.q)
+    assert np.linalg.norm(tip[:3, 3] - [0.0, 0.1, 0.05]) < 1e-3
+    assert tip[:3, 0] @ [0.0, 0.0, -1.0] > np.cos(0.01)
+    assert np.all(res.q >= lim.lower - 1e-9) and np.all(res.q <= lim.upper + 1e-9)
+    far = k.ik(np.array([1.5, 0.0, 0.05]), np.array([0.0, 0.0, -1.0]), seeds)
+    assert far.q is None and far.pos_err > 0.1
+
+
+def _traj(lim, v_scale=0.5, n=50, T=2.0):
+    t = np.linspace(0, T, n)
+    q0 = 0.5 * (lim.lower + lim.upper)
+    amp = v_scale * lim.hard_velocity * T / np.pi  # peak velocity v_scale * limit
+    pos = q0 + amp * (1 - np.cos(np.pi * t[:, None] / T)) / 2
+    vel = amp * np.pi / T * np.sin(np.pi * t[:, None] / T) / 2
+    acc = amp * (np.pi / T) ** 2 * np.cos(np.pi * t[:, None] / T) / 2
+    return JointTrajectory(list(lim.names), t, pos, vel, acc)
+
+
+def test_limits_refuse_what_breaks_them(kin):
+    _, lim = kin
+    check_trajectory(_traj(lim, 0.2, T=6.0), lim)  # within every limit
+    with pytest.raises(LimitError, match="velocity"):
+        check_trajectory(_traj(lim, 2.5, T=1.0), lim)
+    bad = _traj(lim, 0.2, T=6.0)
+    bad.positions[10, 0] = lim.upper[0] + 0.05
+    with pytest.raises(LimitError, match="torso_lift_joint position above"):
+        check_trajectory(bad, lim)
+    jerky = _traj(lim, 0.2, n=400, T=6.0)
+    jerky.accelerations[20:, 1] = 1.0  # a step in acceleration: unbounded jerk
+    with pytest.raises(LimitError, match="jerk"):
+        check_trajectory(jerky, lim)
+    wrong = _traj(lim, 0.2, T=6.0)
+    wrong.joint_names = wrong.joint_names[::-1]
+    with pytest.raises(LimitError, match="joints"):
+        check_trajectory(wrong, lim)

@@ -1,0 +1,150 @@
+"""The twin and the pick loop: next-best on unreachable grasps, limits before motion, stop,
+a seal broken mid-lift, and `deploy pick-all` -> MCAP -> `deploy report` end to end."""
+
+from __future__ import annotations
+
+import json
+import threading
+
+import numpy as np
+import sapien
+from typer.testing import CliRunner
+
+from deploy.cli import app
+from deploy.pick import PickConfig, pick_all, plan_first
+from deploy.planner import CollisionScene, Planner
+from deploy.trial_log import read_trials
+from sim.grasp import Grasps, frame_from_approach
+
+runner = CliRunner()
+
+
+def test_unreachable_grasp_is_refused_and_the_next_best_is_planned(twin):
+    planner = Planner(twin.kinematics, twin.limits)
+    top = frame_from_approach(np.array([[0.0, 0.0, -1.0]] * 2))
+    oid = next(iter(twin.objects))
+    p_obj = twin.object_positions()[oid]
+    g = Grasps([oid, oid], [[1.6, 0.0, 0.05], [p_obj[0], p_obj[1], 0.04]], top)
+    plan, i, why = plan_first(
+        planner,
+        twin.joint_positions(),
+        twin.home,
+        g,
+        CollisionScene(np.zeros((0, 3))),
+        np.array(twin.cfg.drop_xyz),
+        5,
+    )
+    assert i == 1 and plan is not None
+    assert "unreachable" in why[0]
+    assert set(plan.segments) == {"transit", "approach", "lift", "place", "home"}
+    # every segment is within the limits and starts where the previous one ended
+    segs = list(plan.segments.values())
+    for a, b in zip(segs[:-1], segs[1:], strict=True):
+        assert np.allclose(a.positions[-1], b.positions[0], atol=1e-6)
+    tip = twin.kinematics.fk(plan.key_q["contact"])
+    assert np.linalg.norm(tip[:3, 3] - (g.position[1] + 0.004 * np.array([0, 0, -1]))) < 2e-3
+
+
+def test_limit_breaking_trajectory_is_refused_before_anything_moves(twin):
+    from deploy.types import JointTrajectory
+
+    q0 = twin.joint_positions()
+    t = np.linspace(0, 0.5, 31)
+    q = q0 + np.outer(t / 0.5, [0, 2.0, 0, 0, 0, 0, 0, 0])  # 4 rad/s on the shoulder pan
+    v = np.gradient(q, t, axis=0)
+    res = twin.execute(JointTrajectory(twin.joint_names, t, q, v, np.zeros_like(q)))
+    assert not res.completed and "velocity" in res.reason and len(res.executed) == 0
+    assert np.allclose(twin.joint_positions(), q0, atol=1e-3)
+
+
+def test_stop_halts_the_twin_at_once(twin):
+    planner = Planner(twin.kinematics, twin.limits)
+    q0 = twin.joint_positions()
+    goal = q0.copy()
+    goal[1] -= 1.0
+    traj = planner.segment(q0, goal)
+    t_stop = twin.sim_time + 0.4 * traj.duration
+
+    def monitor(robot):  # e.g. a safety monitor on another thread or in the loop
+        if robot.sim_time >= t_stop:
+            robot.stop()
+
+    twin.step_callbacks.append(monitor)
+    out = {}
+    th = threading.Thread(target=lambda: out.setdefault("r", twin.execute(traj)))
+    th.start()
+    th.join(timeout=60)
+    twin.step_callbacks.remove(monitor)
+    r = out["r"]
+    assert not r.completed and r.reason == "stopped"
+    assert r.executed.duration < 0.5 * traj.duration
+    held = twin.joint_positions()
+    twin.wait(0.5)
+    assert np.abs(twin.joint_positions() - held).max() < 0.02  # it holds where it stopped
+    back = planner.segment(twin.joint_positions(), twin.home)
+    assert twin.execute(back).completed
+
+
+def test_seal_broken_mid_lift_is_detected_and_logged(tmp_path):
+    from deploy.sim_fetch import SimFetch, TwinConfig
+    from deploy.trial_log import TrialLogger
+
+    robot = SimFetch(TwinConfig(seed=1, num_objects=3, level="1"))
+    for o in robot.objects.values():  # far beyond what 20 N lift: every seal must break
+        body = o.entity.find_component_by_type(sapien.physx.PhysxRigidDynamicComponent)
+        body.set_mass(6.0)
+    log_path = tmp_path / "heavy.mcap"
+    with TrialLogger(
+        log_path, dict(level="1", num_objects=len(robot.objects), policy="analytic")
+    ) as lg:
+        res = pick_all(robot, robot.cup, PickConfig(max_attempts=2), on_attempt=lg.write)
+    assert res.attempts and not any(a.success for a in res.attempts)
+    sealed_then_broke = [
+        a for a in res.attempts if a.reason in ("seal broke during the lift", "object did not rise")
+    ]
+    assert sealed_then_broke, [a.reason for a in res.attempts]
+    a = sealed_then_broke[0]
+    flags = [e.sealed for e in a.vacuum]
+    assert True in flags and flags.index(True) < len(flags) - 1 and not flags[-1]
+    back = read_trials(log_path)
+    assert back.intact and [x.reason for x in back.attempts] == [x.reason for x in res.attempts]
+
+
+def test_pick_all_clears_a_small_scene_logs_mcap_and_reports(tmp_path):
+    log_path = tmp_path / "run.mcap"
+    res = runner.invoke(
+        app, ["pick-all", "--scene", "1", "--num-objects", "3", "--log", str(log_path), "--json"]
+    )
+    assert res.exit_code == 0, res.output
+    out = json.loads(res.stdout)
+    assert out["cleared"] and out["objects_picked"] == out["scene"]["objects"] >= 2
+    assert out["successes"] >= out["scene"]["objects"]
+    tf = read_trials(log_path)
+    assert tf.intact and len(tf.attempts) == out["attempts"]
+    for topic in (
+        "/head_camera/rgb/image_raw",
+        "/head_camera/depth/image_raw",
+        "/head_camera/rgb/camera_info",
+        "/cloud",
+        "/grasp/candidates",
+        "/grasp/chosen",
+        "/plan/trajectory",
+        "/executed/trajectory",
+        "/vacuum/state",
+        "/tf",
+        "/attempt/outcome",
+    ):
+        assert topic in tf.topics, topic
+    assert tf.metadata["policy"] == "analytic" and tf.metadata["cup"]["radius"] == 0.015
+    a = tf.attempts[0]
+    assert a.planned is not None and a.executed is not None and len(a.executed) > 10
+    # the executed trajectory follows the plan: same end state within a few mrad
+    assert np.abs(a.executed.positions[-1] - a.planned.positions[-1]).max() < 0.05
+    rep = runner.invoke(app, ["report", str(log_path), "--out", str(tmp_path / "rep")])
+    assert rep.exit_code == 0, rep.output
+    assert "| Level |" in rep.stdout and "100.00%" in rep.stdout or "%" in rep.stdout
+    assert (tmp_path / "rep" / "report.csv").is_file()
+    rp = runner.invoke(app, ["replay", str(log_path), "--json"])
+    assert rp.exit_code == 0, rp.output
+    r = json.loads(rp.stdout)
+    assert r["same_ranking"] == r["attempts"]
