@@ -146,8 +146,11 @@ def pick_all(
     picked: set[int] = set()
     cleared = False
     stopped_reason = ""
+    failures: list[tuple[int, np.ndarray]] = []
     while len(attempts) < max_attempts:
-        rec = attempt(robot, cup, cfg, policy, planner, segmenter, targets, crop, len(attempts))
+        rec = attempt(
+            robot, cup, cfg, policy, planner, segmenter, targets, crop, len(attempts), failures
+        )
         if rec is None:  # nothing left to pick
             cleared = True
             break
@@ -158,6 +161,8 @@ def pick_all(
         attempts.append(rec)
         if rec.success:
             picked.add(rec.object_id)
+        elif rec.chosen >= 0:  # remember where it failed: the next attempts try elsewhere
+            failures.append((rec.object_id, rec.candidate_positions[rec.chosen].copy()))
         if on_attempt:
             on_attempt(rec)
     remaining = [o for o in robot.on_table() if o in targets] if hasattr(robot, "on_table") else []
@@ -173,8 +178,25 @@ def _empty_traj(names) -> JointTrajectory:
     return JointTrajectory(list(names), np.zeros(0), z, z, z)
 
 
+def avoid_failures(grasps, scores, failures, radius: float = 0.015):
+    """Drop candidates within ``radius`` of a spot where a grasp on the same object failed,
+    and move objects that failed repeatedly behind the others (ranking order kept)."""
+    if not failures or len(grasps) == 0:
+        return grasps, scores
+    keep = np.ones(len(grasps), bool)
+    fails_per_obj: dict[int, int] = {}
+    for oid, p in failures:
+        fails_per_obj[oid] = fails_per_obj.get(oid, 0) + 1
+        same = grasps.object_id == oid
+        keep &= ~(same & (np.linalg.norm(grasps.position - p, axis=1) < radius))
+    idx = np.nonzero(keep)[0]
+    n_fail = np.array([fails_per_obj.get(int(o), 0) for o in grasps.object_id[idx]])
+    order = idx[np.argsort(n_fail >= 3, kind="stable")]
+    return grasps.subset(order), scores[order]
+
+
 def attempt(
-    robot, cup, cfg, policy, planner, segmenter, targets, crop, index
+    robot, cup, cfg, policy, planner, segmenter, targets, crop, index, failures=()
 ) -> AttemptRecord | None:
     """One attempt; None when no target instance is visible any more."""
     timings: dict[str, float] = {}
@@ -217,6 +239,7 @@ def attempt(
         return None
     sel = np.isin(pred.grasps.object_id, list(want))
     grasps, scores = pred.grasps.subset(sel), pred.scores[sel]
+    grasps, scores = avoid_failures(grasps, scores, list(failures))
     timings["infer"] = time.perf_counter() - t
     base = dict(
         index=index,
