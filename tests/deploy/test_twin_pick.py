@@ -148,3 +148,34 @@ def test_pick_all_clears_a_small_scene_logs_mcap_and_reports(tmp_path):
     assert rp.exit_code == 0, rp.output
     r = json.loads(rp.stdout)
     assert r["same_ranking"] == r["attempts"]
+
+
+def test_failed_spots_are_not_tried_again():
+    from deploy.pick import avoid_failures
+
+    rot = np.tile(np.eye(3), (4, 1, 1))
+    g = Grasps([1, 1, 2, 2], [[0, 0, 0], [0.05, 0, 0], [0.2, 0, 0], [0.3, 0, 0]], rot)
+    s = np.array([0.9, 0.8, 0.7, 0.6])
+    g2, s2 = avoid_failures(g, s, [(1, np.array([0.001, 0, 0]))])
+    assert list(s2) == [0.8, 0.7, 0.6]  # the failed spot on object 1 is gone, order kept
+    g3, s3 = avoid_failures(g, s, [(2, np.array([0.9, 0, 0]))] * 3)
+    assert list(g3.object_id) == [1, 1, 2, 2]  # object 2 failed 3 times: behind the others
+    g4, _ = avoid_failures(g, s, [(1, np.array([0.9, 0, 0]))] * 3)
+    assert list(g4.object_id) == [2, 2, 1, 1]
+
+
+def test_video_of_the_twin(twin, tmp_path):
+    import cv2
+
+    planner = Planner(twin.kinematics, twin.limits)
+    path = tmp_path / "run.mp4"
+    twin.start_video(path, fps=10, width=160, height=120)
+    q = twin.joint_positions()
+    goal = q.copy()
+    goal[0] -= 0.05
+    twin.execute(planner.segment(q, goal))
+    n = twin.stop_video()
+    assert n >= 3 and path.stat().st_size > 0
+    cap = cv2.VideoCapture(str(path))
+    ok, frame = cap.read()
+    assert ok and frame.shape == (120, 160, 3) and frame.std() > 5
