@@ -126,6 +126,8 @@ def run_picks(
         cleared=res.cleared,
         remaining=res.remaining,
         stopped=res.stopped,
+        prompt=prompt,
+        search=search,
         objects_picked=len({a.object_id for a in res.attempts if a.success}),
         seconds=res.seconds,
         log=str(log_path) if log_path else None,
@@ -149,7 +151,11 @@ def _summary_line(res: dict) -> str:
     return (
         f"{res['successes']}/{res['attempts']} attempts succeeded ({rate}); "
         f"{res['objects_picked']}/{res['scene']['objects']} objects picked; "
-        f"{'table clear' if res['cleared'] else 'objects left: ' + str(res['remaining'])}"
+        + (
+            ("every match picked" if res.get("search") else "table clear")
+            if res["cleared"]
+            else "left: " + str(res["remaining"])
+        )
         + (f" ({res['stopped']})" if res.get("stopped") else "")
         + " "
         f"({res['seconds']:.0f} s)" + (f"; log {res['log']}" if res["log"] else "")

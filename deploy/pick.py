@@ -148,6 +148,9 @@ def pick_all(
     stopped_reason = ""
     failures: list[tuple[int, np.ndarray]] = []
     while len(attempts) < max_attempts:
+        if cfg.search and targets <= picked:  # every target picked: the search is over
+            cleared = True
+            break
         rec = attempt(
             robot, cup, cfg, policy, planner, segmenter, targets, crop, len(attempts), failures
         )

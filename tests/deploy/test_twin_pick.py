@@ -179,3 +179,20 @@ def test_video_of_the_twin(twin, tmp_path):
     cap = cv2.VideoCapture(str(path))
     ok, frame = cap.read()
     assert ok and frame.shape == (120, 160, 3) and frame.std() > 5
+
+
+def test_prompt_matching_on_names_colours_categories():
+    from deploy.pick import TwinSegmenter
+
+    seg = TwinSegmenter(
+        {
+            1: dict(name="red mug", color="red", category="mug"),
+            2: dict(name="blue mug", color="blue", category="mug"),
+            3: dict(name="red bottle", color="red", category="bottle"),
+        }
+    )
+    assert seg.matches("all objects") == {1, 2, 3}
+    assert seg.matches("the red mug") == {1}
+    assert seg.matches("mugs") == {1, 2}
+    assert seg.matches("red") == {1, 3}
+    assert seg.matches("green cone") == set()
