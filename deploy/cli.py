@@ -4,13 +4,14 @@ from __future__ import annotations
 
 import json
 import logging
-import sys
 import warnings
 from dataclasses import asdict
 from pathlib import Path
 
 import typer
 
+from sim.cli_common import fail as _fail
+from sim.cli_common import setup_logging
 from sim.errors import SimError
 
 app = typer.Typer(add_completion=False, no_args_is_help=True, help="Sim-Suction deployment.")
@@ -18,18 +19,8 @@ log = logging.getLogger("deploy")
 
 
 def _setup_logging(verbose: bool = False) -> None:
-    logging.basicConfig(
-        level=logging.DEBUG if verbose else logging.WARNING,
-        stream=sys.stderr,
-        format="%(levelname)s %(message)s",
-    )
+    setup_logging(verbose, logging.WARNING)
     warnings.filterwarnings("ignore")
-    logging.getLogger("matplotlib").setLevel(logging.WARNING)
-
-
-def _fail(e: Exception) -> None:
-    typer.secho(f"error: {e}", fg="red", err=True)
-    raise typer.Exit(2)
 
 
 @app.command()

@@ -30,6 +30,7 @@ import yaml
 from rosbags.interfaces import Nodetype
 
 from deploy import ros_msgs as rm
+from deploy.fetch_model import ARM_JOINTS, HEAD_JOINTS
 from deploy.types import ExecResult, JointTrajectory, RobotObservation
 from sim.errors import SimError
 
@@ -95,19 +96,8 @@ class Ros2Config:
     vacuum_state_topic: str = "/vacuum/state"
     arm_action: str = "/arm_with_torso_controller/follow_joint_trajectory"
     head_action: str = "/head_controller/follow_joint_trajectory"
-    arm_joints: list[str] = field(
-        default_factory=lambda: [
-            "torso_lift_joint",
-            "shoulder_pan_joint",
-            "shoulder_lift_joint",
-            "upperarm_roll_joint",
-            "elbow_flex_joint",
-            "forearm_roll_joint",
-            "wrist_flex_joint",
-            "wrist_roll_joint",
-        ]
-    )
-    head_joints: list[str] = field(default_factory=lambda: ["head_pan_joint", "head_tilt_joint"])
+    arm_joints: list[str] = field(default_factory=lambda: list(ARM_JOINTS))
+    head_joints: list[str] = field(default_factory=lambda: list(HEAD_JOINTS))
     joint_limits: dict[str, JointLimit] = field(default_factory=_fetch_limits)
     start_tolerance: float = 0.05
     sync_tolerance_s: float = 0.05

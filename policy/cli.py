@@ -4,30 +4,21 @@ from __future__ import annotations
 
 import json
 import logging
-import sys
 import warnings
 from pathlib import Path
 
 import typer
 
+from sim.cli_common import fail as _fail
+from sim.cli_common import setup_logging
 from sim.errors import SimError
 
 app = typer.Typer(add_completion=False, no_args_is_help=True, help="Sim-Suction grasp policies.")
 
 
 def _setup_logging(verbose: bool = False) -> None:
-    logging.basicConfig(
-        level=logging.DEBUG if verbose else logging.INFO,
-        stream=sys.stderr,
-        format="%(levelname)s %(message)s",
-    )
+    setup_logging(verbose, logging.INFO)
     warnings.filterwarnings("ignore")
-    logging.getLogger("matplotlib").setLevel(logging.WARNING)
-
-
-def _fail(e: Exception) -> None:
-    typer.secho(f"error: {e}", fg="red", err=True)
-    raise typer.Exit(2)
 
 
 @app.command()
