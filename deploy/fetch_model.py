@@ -128,8 +128,9 @@ def patch_fetch_urdf(text: str, mesh_root: Path, cup: CupSpec) -> str:
     cup_link = _link(robot, CUP_LINK, 0.02)
     orange = (0.95, 0.45, 0.1, 1.0)
     _cylinder_x(cup_link, "visual", cup.radius, cup.height, 0.0, orange)
-    # the bellows' collision stops short of the lip: contact is the seal model's business
-    _cylinder_x(cup_link, "collision", cup.radius, cup.height * 0.5, 0.0)
+    # the bellows' collision is its rigid base only (80 % of the radius, the back 40 % of
+    # the height): the flexible lip's contact is the seal model's business
+    _cylinder_x(cup_link, "collision", 0.8 * cup.radius, cup.height * 0.4, 0.0)
     _fixed(robot, "suction_cup_joint", TOOL_LINK, CUP_LINK, cup.tool_length)
     _link(robot, TIP_LINK, 0.001)
     _fixed(robot, "suction_tip_joint", CUP_LINK, TIP_LINK, cup.height)

@@ -51,6 +51,8 @@ def load_limits(urdf: Path, names: list[str], yaml_path: Path | None = None) -> 
         else:
             lo.append(float(lim.get("lower")))
             hi.append(float(lim.get("upper")))
+        if n in (cfg.get("position") or {}):
+            lo[-1], hi[-1] = (float(v) for v in cfg["position"][n])
         vel.append(float(lim.get("velocity")) if lim is not None else 1.0)
         try:
             acc.append(float(cfg["acceleration"][n]))

@@ -45,10 +45,11 @@ class PlanConfig:
     via_heights: tuple[float, ...] = (0.15, 0.30)  #: m above the pre-grasp, via points tried
     line_tol: float = 0.004  #: m of tip deviation allowed on straight segments
     slow: float = 0.25  #: velocity scale on the straight segments
+    carry: float = 0.4  #: velocity scale while carrying the object to the drop box
     dt: float = 1.0 / 60.0  #: s between trajectory samples
     clearance: float = 0.01  #: m between arm spheres and cloud points
     table_z: float = 0.0  #: height of the support surface (m)
-    table_half: float = 0.45  #: m, half size of the (square, centred) support surface
+    table_half: float = 0.40  #: m, half size of the (square, centred) support surface
     ik_seeds: int = 48
     seed: int = 0
 
@@ -272,7 +273,7 @@ class Planner:
             "transit": None,
             "approach": chain([q_pre, *approach], cfg.slow),
             "lift": chain([approach[-1], *lift], cfg.slow),
-            "place": self.segment(lift[-1], q_drop),
+            "place": self.segment(lift[-1], q_drop, cfg.carry),
             "home": self.segment(q_drop, q_home),
         }
         t_rk = time.perf_counter() - t0 - t_ik

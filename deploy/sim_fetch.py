@@ -65,7 +65,7 @@ class TwinConfig:
     objects: str = "procedural"
     workspace_half: float = 0.25  #: m; clutter beyond is removed (the arm's reach)
     table_height: float = 0.72  #: m
-    table_half: float = 0.45  #: m, square table top
+    table_half: float = 0.40  #: m, square table top
     base_xy: tuple[float, float] = (-0.58, 0.0)  #: robot base on the floor, facing +x
     drop_xyz: tuple[float, float, float] = (-0.25, -0.58, 0.25)  #: release point over the box
     home_xyz: tuple[float, float, float] = (-0.35, -0.42, 0.40)  #: cup tip at rest, out of view

@@ -2,6 +2,8 @@
 # Position and velocity limits come from the URDF; continuous joints get +-pi.
 # Acceleration and jerk are not in the URDF: conservative values for a Fetch arm.
 velocity_scale: 0.6        # fraction of the URDF velocity limits used for planning
+position:                  # tighter position limits than the URDF's, [lower, upper]
+  torso_lift_joint: [0.20, 0.38615]   # keeps the shoulder 20 cm above the table top
 acceleration:              # rad/s^2 (m/s^2 for the torso)
   torso_lift_joint: 0.3
   shoulder_pan_joint: 1.5
