@@ -258,17 +258,7 @@ def attempt(
         policy=cfg.policy,
     )
     if len(grasps) == 0:
-        return AttemptRecord(
-            chosen=-1,
-            planned=None,
-            executed=None,
-            vacuum=[],
-            success=False,
-            reason="no grasp",
-            object_id=-1,
-            timings=timings,
-            **base,
-        )
+        return _not_moved("no grasp", timings, base)
     t = time.perf_counter()
     q_now = robot.joint_positions()
     scene = CollisionScene(pobs.points, pobs.instance)
@@ -277,17 +267,7 @@ def attempt(
     )
     timings["plan"] = time.perf_counter() - t
     if plan is None:
-        return AttemptRecord(
-            chosen=-1,
-            planned=None,
-            executed=None,
-            vacuum=[],
-            success=False,
-            reason=f"plan failed ({why[0] if why else 'no candidates'})",
-            object_id=-1,
-            timings=timings,
-            **base,
-        )
+        return _not_moved(f"plan failed ({why[0] if why else 'no candidates'})", timings, base)
     timings["plan_chosen"] = plan.seconds
     for name, seg in plan.segments.items():  # planned segment durations (replay splits by them)
         timings[f"seg_{name}"] = seg.duration
@@ -353,6 +333,21 @@ def attempt(
         object_name=obj.name if obj else "",
         level=str(robot.cfg.level) if hasattr(robot, "cfg") else "",
         scene=f"seed {robot.cfg.seed}" if hasattr(robot, "cfg") else "",
+        timings=timings,
+        **base,
+    )
+
+
+def _not_moved(reason: str, timings: dict, base: dict) -> AttemptRecord:
+    """The record of an attempt that ended before the robot moved."""
+    return AttemptRecord(
+        chosen=-1,
+        planned=None,
+        executed=None,
+        vacuum=[],
+        success=False,
+        reason=reason,
+        object_id=-1,
         timings=timings,
         **base,
     )

@@ -4,31 +4,20 @@ from __future__ import annotations
 
 import json
 import logging
-import sys
 import time
-import warnings
 from pathlib import Path
 
 import typer
 
+from sim.cli_common import fail as _fail
+from sim.cli_common import setup_logging
 from sim.errors import SimError
 
 app = typer.Typer(add_completion=False, no_args_is_help=True, help="Sim-Suction simulated world.")
 
 
 def _setup_logging(verbose: bool) -> None:
-    logging.basicConfig(
-        level=logging.DEBUG if verbose else logging.INFO,
-        stream=sys.stderr,
-        format="%(levelname)s %(message)s",
-    )
-    warnings.filterwarnings("ignore", category=UserWarning, module="sapien")
-    logging.getLogger("matplotlib").setLevel(logging.WARNING)
-
-
-def _fail(e: Exception) -> None:
-    typer.secho(f"error: {e}", fg="red", err=True)
-    raise typer.Exit(2)
+    setup_logging(verbose)
 
 
 @app.command()
