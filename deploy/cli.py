@@ -44,6 +44,7 @@ def run_picks(
     search: bool,
     cup_name: str,
     quiet: bool,
+    give_up_after: int = 2,
 ) -> dict:
     """The body of ``pick-all`` / ``pick``: returns the run summary."""
     from deploy.pick import PickConfig, pick_all
@@ -66,7 +67,13 @@ def run_picks(
     robot = SimFetch(twin_cfg, cup)
     if video is not None:
         robot.start_video(video)
-    cfg = PickConfig(policy=policy, prompt=prompt, max_attempts=max_attempts, search=search)
+    cfg = PickConfig(
+        policy=policy,
+        prompt=prompt,
+        max_attempts=max_attempts,
+        search=search,
+        give_up_after=give_up_after or None,
+    )
     meta = dict(
         robot="sim",
         policy=policy,
@@ -81,7 +88,13 @@ def run_picks(
         },
         twin=asdict(twin_cfg),
         pick=dict(
-            policy=policy, prompt=prompt, max_attempts=max_attempts, search=search, top_k=cfg.top_k
+            policy=policy,
+            prompt=prompt,
+            max_attempts=max_attempts,
+            search=search,
+            top_k=cfg.top_k,
+            per_object=cfg.per_object,
+            give_up_after=cfg.give_up_after,
         ),
         cup=cup.to_dict(),
     )
@@ -116,6 +129,7 @@ def run_picks(
         success_rate=(res.successes / len(res.attempts)) if res.attempts else None,
         cleared=res.cleared,
         remaining=res.remaining,
+        given_up=res.given_up,
         stopped=res.stopped,
         prompt=prompt,
         search=search,
@@ -164,6 +178,9 @@ def pick_all_cmd(
     num_objects: int = typer.Option(10, help="Objects dropped into the twin scene."),
     level: str = typer.Option("1", help="Object level 1, 2, 3 or mix (2, 3, mix: in a bin)."),
     max_attempts: int = typer.Option(None, help="Attempt budget (default: 2 x objects + 3)."),
+    give_up_after: int = typer.Option(
+        2, help="Leave an object after this many failed grasps on it (0: never)."
+    ),
     log_file: Path = typer.Option(None, "--log", help="Write every attempt to this MCAP file."),
     video: Path = typer.Option(None, help="Third-person MP4 of the twin's run."),
     cup: str = typer.Option("bellows_15mm", help="Cup preset or YAML file."),
@@ -186,6 +203,7 @@ def pick_all_cmd(
             False,
             cup,
             as_json,
+            give_up_after,
         )
     except (SimError, KeyError, ValueError, RuntimeError) as e:
         _fail(e)
@@ -201,6 +219,7 @@ def pick_cmd(
     num_objects: int = typer.Option(10),
     level: str = typer.Option("1"),
     max_attempts: int = typer.Option(None),
+    give_up_after: int = typer.Option(2, help="Leave an object after this many failures."),
     log_file: Path = typer.Option(None, "--log"),
     video: Path = typer.Option(None),
     cup: str = typer.Option("bellows_15mm"),
@@ -223,6 +242,7 @@ def pick_cmd(
             True,
             cup,
             as_json,
+            give_up_after,
         )
     except (SimError, KeyError, ValueError, RuntimeError) as e:
         _fail(e)

@@ -20,6 +20,7 @@ from deploy.types import AttemptRecord, JointTrajectory, RobotObservation, Vacuu
 from policy.layer import LayerConfig, predict
 from policy.observation import ObservationError, normals_from_depth
 from policy.policies import get_policy
+from policy.surface import instance_ids
 from sim.camera import View
 from sim.cloud import view_cloud
 from sim.suction.cup import CupSpec
@@ -61,12 +62,18 @@ class PickConfig:
     policy: str = "analytic"
     prompt: str = "all objects"
     max_attempts: int | None = None  #: default: 2 x objects + 3
-    top_k: int = 25  #: ranked grasps tried for planning before giving up on an observation
+    top_k: int = 40  #: ranked grasps tried for planning before giving up on an observation
+    per_object: int = 5  #: of those, at most this many on one object (reach is per object)
+    load_points: int = 10  #: an object with this many 5 mm voxels of others on top is loaded
     min_points: int = 60  #: an instance with fewer visible points is not a target
     lift_check: float = 0.05  #: m the held object must have risen
     layer: LayerConfig = field(default_factory=lambda: LayerConfig(min_score=0.2))
     plan: PlanConfig = field(default_factory=PlanConfig)
     search: bool = False  #: clear non-matching objects while no target is visible
+    #: an object whose grasps failed this many times is given up on (left where it is and
+    #: reported), as an operator would rather than hammering an object the cup cannot hold;
+    #: None: keep trying until the attempts run out
+    give_up_after: int | None = 2
 
 
 @dataclass
@@ -77,6 +84,7 @@ class RunResult:
     total_objects: int
     seconds: float
     stopped: str = ""  #: why the run ended before the table was clear (e.g. nothing reachable)
+    given_up: list[int] = field(default_factory=list)  #: objects left after repeated failures
 
     @property
     def successes(self) -> int:
@@ -147,15 +155,22 @@ def pick_all(
     cleared = False
     stopped_reason = ""
     failures: list[tuple[int, np.ndarray]] = []
+    given_up: set[int] = set()
     while len(attempts) < max_attempts:
         if cfg.search and targets <= picked:  # every target picked: the search is over
             cleared = True
             break
+        live = targets - given_up
+        if not live:
+            stopped_reason = f"gave up on {len(given_up)} object(s) after failed attempts"
+            break
         rec = attempt(
-            robot, cup, cfg, policy, planner, segmenter, targets, crop, len(attempts), failures
+            robot, cup, cfg, policy, planner, segmenter, live, crop, len(attempts), failures
         )
         if rec is None:  # nothing left to pick
             cleared = True
+            if given_up:
+                stopped_reason = f"gave up on {len(given_up)} object(s) after failed attempts"
             break
         if rec.planned is None:  # nothing moved: not an attempt; no visible target is reachable
             log.warning("stopping: %s", rec.reason)
@@ -166,13 +181,23 @@ def pick_all(
             picked.add(rec.object_id)
         elif rec.chosen >= 0:  # remember where it failed: the next attempts try elsewhere
             failures.append((rec.object_id, rec.candidate_positions[rec.chosen].copy()))
+            n_failed = sum(1 for oid, _ in failures if oid == rec.object_id)
+            if cfg.give_up_after is not None and n_failed >= cfg.give_up_after:
+                log.info("giving up on object %d after %d failed attempts", rec.object_id, n_failed)
+                given_up.add(rec.object_id)
         if on_attempt:
             on_attempt(rec)
     remaining = [o for o in robot.on_table() if o in targets] if hasattr(robot, "on_table") else []
     if hasattr(robot, "on_table"):
         cleared = not remaining
     return RunResult(
-        attempts, cleared, remaining, total, time.perf_counter() - t_run, stopped_reason
+        attempts,
+        cleared,
+        remaining,
+        total,
+        time.perf_counter() - t_run,
+        stopped_reason,
+        sorted(given_up),
     )
 
 
@@ -181,10 +206,56 @@ def _empty_traj(names) -> JointTrajectory:
     return JointTrajectory(list(names), np.zeros(0), z, z, z)
 
 
-def avoid_failures(grasps, scores, failures, radius: float = 0.015):
-    """Drop candidates within ``radius`` of a spot where a grasp on the same object failed,
-    and move objects that failed repeatedly behind the others (ranking order kept)."""
-    if not failures or len(grasps) == 0:
+def loads(points: np.ndarray, instance: np.ndarray, voxel: float = 0.005) -> dict[int, int]:
+    """Per instance, how many voxels of other instances lie on top of it: inside its
+    footprint seen from above (a 1 cm grid of its points, closed and hole-filled, since the
+    part under a covering object is hidden) and more than 1 cm above its top (the 90th
+    percentile of its heights). Objects under others carry their weight and are wedged by
+    them; lifting them first breaks the seal, so the pick loop takes them last."""
+    from scipy import ndimage
+
+    pts = np.asarray(points, float)
+    inst = np.asarray(instance)
+    keys = np.floor(pts / voxel).astype(np.int64)
+    _, first = np.unique(keys, axis=0, return_index=True)
+    pts, inst = pts[first], inst[first]
+    out: dict[int, int] = {}
+    cell = 0.01
+    for oid in np.unique(inst):
+        if oid <= 0:
+            continue
+        mine = inst == oid
+        p = pts[mine]
+        lo = p[:, :2].min(axis=0) - 3 * cell
+        ij = np.floor((p[:, :2] - lo) / cell).astype(int)
+        shape = ij.max(axis=0) + 4
+        occ = np.zeros(shape, bool)
+        occ[ij[:, 0], ij[:, 1]] = True
+        occ = ndimage.binary_fill_holes(ndimage.binary_closing(occ, iterations=2))
+        occ = ndimage.binary_erosion(occ)
+        top = float(np.percentile(p[:, 2], 90))
+        other = pts[(~mine) & (inst > 0) & (pts[:, 2] > top + 0.01)]
+        oij = np.floor((other[:, :2] - lo) / cell).astype(int)
+        inside = np.all((oij >= 0) & (oij < shape), axis=1)
+        oij = oij[inside]
+        out[int(oid)] = int(occ[oij[:, 0], oij[:, 1]].sum())
+    return out
+
+
+def order_for_picking(
+    grasps,
+    scores,
+    failures,
+    load: dict[int, int] | None = None,
+    load_points: int = 10,
+    radius: float = 0.015,
+):
+    """The ranked grasps in the order the loop tries them. Candidates within ``radius`` of a
+    spot where a grasp on the same object failed are dropped; objects that failed before
+    go behind the others (fewest failures first), and objects with others on top of them
+    (``load``, see :func:`loads`) behind the free ones; the policy's ranking is kept within
+    each group."""
+    if len(grasps) == 0:
         return grasps, scores
     keep = np.ones(len(grasps), bool)
     fails_per_obj: dict[int, int] = {}
@@ -193,8 +264,10 @@ def avoid_failures(grasps, scores, failures, radius: float = 0.015):
         same = grasps.object_id == oid
         keep &= ~(same & (np.linalg.norm(grasps.position - p, axis=1) < radius))
     idx = np.nonzero(keep)[0]
-    n_fail = np.array([fails_per_obj.get(int(o), 0) for o in grasps.object_id[idx]])
-    order = idx[np.argsort(n_fail >= 3, kind="stable")]
+    ids = grasps.object_id[idx]
+    n_fail = np.array([fails_per_obj.get(int(o), 0) for o in ids])
+    loaded = np.array([(load or {}).get(int(o), 0) >= load_points for o in ids])
+    order = idx[np.lexsort((np.arange(len(idx)), loaded, n_fail))]
     return grasps.subset(order), scores[order]
 
 
@@ -242,7 +315,8 @@ def attempt(
         return None
     sel = np.isin(pred.grasps.object_id, list(want))
     grasps, scores = pred.grasps.subset(sel), pred.scores[sel]
-    grasps, scores = avoid_failures(grasps, scores, list(failures))
+    load = loads(pobs.points, instance_ids(pobs))
+    grasps, scores = order_for_picking(grasps, scores, list(failures), load, cfg.load_points)
     timings["infer"] = time.perf_counter() - t
     base = dict(
         index=index,
@@ -263,7 +337,14 @@ def attempt(
     q_now = robot.joint_positions()
     scene = CollisionScene(pobs.points, pobs.instance)
     plan, chosen, why = plan_first(
-        planner, q_now, robot.home, grasps, scene, np.array(robot.cfg.drop_xyz), cfg.top_k
+        planner,
+        q_now,
+        robot.home,
+        grasps,
+        scene,
+        np.array(robot.cfg.drop_xyz),
+        cfg.top_k,
+        cfg.per_object,
     )
     timings["plan"] = time.perf_counter() - t
     if plan is None:
@@ -353,12 +434,22 @@ def _not_moved(reason: str, timings: dict, base: dict) -> AttemptRecord:
     )
 
 
-def plan_first(planner: Planner, q_now, home, grasps, scene, drop, top_k: int):
-    """The first of the ranked ``grasps`` that can be planned (the paper's next-best order):
-    (plan, its index, the reasons the ones before it failed); (None, -1, reasons) if none."""
-    why = []
-    for i in range(min(top_k, len(grasps))):
+def plan_first(
+    planner: Planner, q_now, home, grasps, scene, drop, top_k: int, per_object: int | None = None
+):
+    """The first of the ranked ``grasps`` that can be planned (the paper's next-best order),
+    trying ``top_k`` at most and ``per_object`` at most on one object (an object out of
+    reach would otherwise use up the whole list): (plan, its index, the reasons the ones
+    tried before failed); (None, -1, reasons) if none."""
+    why: list[str] = []
+    tried: dict[int, int] = {}
+    for i in range(len(grasps)):
+        if len(why) >= top_k:
+            break
         oid = int(grasps.object_id[i])
+        if per_object is not None and tried.get(oid, 0) >= per_object:
+            continue
+        tried[oid] = tried.get(oid, 0) + 1
         res = planner.plan_pick(
             q_now, home, grasps.position[i], grasps.rotation[i], scene, oid, drop
         )

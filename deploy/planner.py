@@ -4,9 +4,10 @@ cloud and the table.
 
 A pick is five segments, each a ruckig state-to-state trajectory (free ruckig has no
 offline intermediate waypoints, so segments are chained at rest):
-transit to the pre-grasp (``pregrasp`` m back along the approach), straight approach to the
-contact (pressing ``press`` m in), straight lift (``lift`` m up), transit to the drop
-point, and back home after the release. Straight segments are joint-interpolated between
+transit to the pre-grasp (``pregrasp`` m back along the approach, ``pregrasp_near`` where
+that is out of reach), straight approach to the contact (pressing ``press`` m in), straight
+lift (``lift`` m up, ``lift_low`` at the rim of the reach), transit to the drop point with
+the cup held as at the lift, and back home after the release. Straight segments are joint-interpolated between
 IK solutions seeded one from the other; the tip's deviation from the line is checked and
 the segment subdivided where it exceeds ``line_tol``.
 """
@@ -40,8 +41,11 @@ ARM_SPHERES = {
 @dataclass(frozen=True)
 class PlanConfig:
     pregrasp: float = 0.10  #: m back from the contact along the approach
+    pregrasp_near: float = 0.06  #: m, the pre-grasp tried when the first is out of reach
     press: float = 0.004  #: m pressed into the surface to seal
     lift: float = 0.15  #: m straight up after sealing
+    lift_low: float = 0.08  #: m, the lift tried when the first is out of reach (at the rim
+    #: of the reach); the pick loop checks a rise of 5 cm
     via_heights: tuple[float, ...] = (0.15, 0.30)  #: m above the pre-grasp, via points tried
     line_tol: float = 0.004  #: m of tip deviation allowed on straight segments
     slow: float = 0.25  #: velocity scale on the straight segments
@@ -239,9 +243,12 @@ class Planner:
         cfg = self.cfg
         p = np.asarray(position, float)
         a = np.asarray(rotation, float)[:, 0]
-        p_pre, p_contact = p - cfg.pregrasp * a, p + cfg.press * a
-        p_lift = p_contact + np.array([0.0, 0.0, cfg.lift])
-        q_pre = self.solve(p_pre, a, q_now, q_home)
+        p_contact = p + cfg.press * a
+        for back in (cfg.pregrasp, cfg.pregrasp_near):
+            p_pre = p - back * a
+            q_pre = self.solve(p_pre, a, q_now, q_home)
+            if q_pre is not None:
+                break
         if q_pre is None:
             return PlanFailure("pre-grasp unreachable (no IK solution)", time.perf_counter() - t0)
         # via points above the pre-grasp keep the transit clear of the table and the pile
@@ -257,10 +264,22 @@ class Planner:
         approach = self.straight(q_pre, p_pre, p_contact, a)
         if approach is None:
             return PlanFailure("straight approach unreachable", time.perf_counter() - t0)
-        lift = self.straight(approach[-1], p_contact, p_lift, a)
+        for up in (cfg.lift, cfg.lift_low):
+            lift = self.straight(approach[-1], p_contact, p_contact + np.array([0.0, 0.0, up]), a)
+            if lift is not None:
+                break
         if lift is None:
             return PlanFailure("straight lift unreachable", time.perf_counter() - t0)
-        q_drop = self.solve(np.asarray(drop, float), np.array([0.0, 0.0, -1.0]), lift[-1], q_home)
+        # carry the object with the cup as it was at the lift (its weight's moment about the
+        # cup then stays the one the lift has held): a drop pose with the grasp's approach
+        # axis, or with the cup pointing down if that one is out of reach
+        q_drop = self.solve(np.asarray(drop, float), a, lift[-1], local=True)
+        if q_drop is None:
+            q_drop = self.solve(np.asarray(drop, float), a, lift[-1], q_home)
+        if q_drop is None:
+            q_drop = self.solve(
+                np.asarray(drop, float), np.array([0.0, 0.0, -1.0]), lift[-1], q_home
+            )
         if q_drop is None:
             return PlanFailure("drop point unreachable", time.perf_counter() - t0)
         t_ik = time.perf_counter() - t0

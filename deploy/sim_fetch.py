@@ -167,6 +167,7 @@ class SimFetch:
             workspace_half=cfg.workspace_half,
             drop_low=(-0.08, -0.08, 0.5),
             drop_high=(0.08, 0.08, 0.8),
+            redrop_rounds=4,
             timestep=cfg.timestep,
         )
         return generate_clutter(lib, cc)

@@ -41,6 +41,11 @@ class ClutterConfig:
     ang_vel_tol: float = 0.05  #: rad/s below which an object counts as at rest
     max_settle_time: float = 8.0  #: s of simulation after the last drop before giving up
     workspace_half: float = 0.5  #: m; objects beyond |x| or |y| of this are removed
+    #: times objects that rolled out of the workspace (or bin) are picked up and dropped
+    #: again over the pile before they are removed; 0 (the dataset) removes them at once.
+    #: The robot twin uses it so a scene holds the object count asked for, as when
+    #: experimenters dump objects onto a table and put back what rolled off.
+    redrop_rounds: int = 0
     bin: BinSpec = field(default_factory=BinSpec)
 
 
@@ -90,6 +95,34 @@ def _select(library: list[ObjectSpec], level: str) -> list[ObjectSpec]:
             f"the object library has no level-{level} object; try --level mix"
         )
     return chosen
+
+
+def _settle(scene, bodies, config: ClutterConfig) -> tuple[int, bool]:
+    """Step until every body is at rest or max_settle_time runs out: (steps, at rest)."""
+    steps, max_steps, check_every = 0, round(config.max_settle_time / config.timestep), 12
+    while steps < max_steps:
+        for _ in range(check_every):
+            scene.step()
+        steps += check_every
+        if _at_rest(bodies, config.lin_vel_tol, config.ang_vel_tol):
+            return steps, True
+    return steps, False
+
+
+def _outside(o: PlacedObject, config: ClutterConfig) -> str | None:
+    """Why a settled object is out of the scene (outside the workspace or the bin, or fallen
+    through the ground), or None."""
+    p = np.asarray(o.entity.pose.p, float)
+    if config.use_bin:
+        half_x = config.bin.inner_x / 2 + config.bin.wall
+        half_y = config.bin.inner_y / 2 + config.bin.wall
+    else:
+        half_x = half_y = config.workspace_half
+    if abs(p[0]) > half_x or abs(p[1]) > half_y:
+        return "outside the bin" if config.use_bin else "outside the workspace"
+    if p[2] < -0.01:
+        return "fell through the ground"
+    return None
 
 
 def _at_rest(bodies, lin_tol: float, ang_tol: float) -> bool:
@@ -150,15 +183,34 @@ def generate_clutter(library: list[ObjectSpec], config: ClutterConfig) -> Clutte
     bodies = [
         o.entity.find_component_by_type(sapien.physx.PhysxRigidDynamicComponent) for o in placed
     ]
-    settle_steps, max_steps, check_every = 0, round(config.max_settle_time / config.timestep), 12
-    at_rest = False
-    while settle_steps < max_steps:
-        for _ in range(check_every):
-            scene.step()
-        settle_steps += check_every
-        if _at_rest(bodies, config.lin_vel_tol, config.ang_vel_tol):
-            at_rest = True
+    settle_steps, at_rest = _settle(scene, bodies, config)
+    for _ in range(config.redrop_rounds):
+        out = [o for o in placed if _outside(o, config)]
+        if not out:
             break
+        for o in out:  # pick it up and drop it again over the pile
+            body = o.entity.find_component_by_type(sapien.physx.PhysxRigidDynamicComponent)
+            pos = rng.uniform(lo, hi)
+            top = max(
+                (
+                    b.get_global_aabb_fast()[1][2]
+                    for q, b in zip(placed, bodies, strict=True)
+                    if q is not o and not _outside(q, config)
+                ),
+                default=0.0,
+            )
+            radius = 0.5 * float(np.linalg.norm(o.spec.mesh.extents))
+            pos[2] = max(pos[2], top + radius + 0.02)
+            q_wxyz = Rotation.random(random_state=rng).as_quat()[[3, 0, 1, 2]]
+            o.entity.set_pose(sapien.Pose(pos, q_wxyz))
+            body.set_linear_velocity([0.0, 0.0, 0.0])
+            body.set_angular_velocity([0.0, 0.0, 0.0])
+            body.wake_up()
+            for _ in range(steps_per_drop):
+                scene.step()
+            settle_steps += steps_per_drop
+        more, at_rest = _settle(scene, bodies, config)
+        settle_steps += more
     if not at_rest:
         log.warning(
             "scene seed %d: not at rest after %.1f s; keeping the last state",
@@ -167,21 +219,9 @@ def generate_clutter(library: list[ObjectSpec], config: ClutterConfig) -> Clutte
         )
     settle_time = (len(picks) * steps_per_drop + settle_steps) * config.timestep
     kept, removed = [], []
-    half = config.workspace_half
-    if config.use_bin:
-        half_x, half_y = (
-            config.bin.inner_x / 2 + config.bin.wall,
-            config.bin.inner_y / 2 + config.bin.wall,
-        )
-    else:
-        half_x = half_y = half
     for o in placed:
         p = np.asarray(o.entity.pose.p, float)
-        reason = None
-        if abs(p[0]) > half_x or abs(p[1]) > half_y:
-            reason = "outside the bin" if config.use_bin else "outside the workspace"
-        elif p[2] < -0.01:
-            reason = "fell through the ground"
+        reason = _outside(o, config)
         if reason:
             removed.append(
                 {

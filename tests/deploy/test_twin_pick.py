@@ -97,8 +97,12 @@ def test_seal_broken_mid_lift_is_detected_and_logged(tmp_path):
     with TrialLogger(
         log_path, dict(level="1", num_objects=len(robot.objects), policy="analytic")
     ) as lg:
-        res = pick_all(robot, robot.cup, PickConfig(max_attempts=2), on_attempt=lg.write)
+        cfg = PickConfig(max_attempts=3, give_up_after=1)
+        res = pick_all(robot, robot.cup, cfg, on_attempt=lg.write)
     assert res.attempts and not any(a.success for a in res.attempts)
+    # give_up_after=1: an object that failed once is left, never tried again
+    ids = [a.object_id for a in res.attempts]
+    assert len(set(ids)) == len(ids) and set(res.given_up) == set(ids)
     sealed_then_broke = [
         a for a in res.attempts if a.reason in ("seal broke during the lift", "object did not rise")
     ]
@@ -151,17 +155,58 @@ def test_pick_all_clears_a_small_scene_logs_mcap_and_reports(tmp_path):
 
 
 def test_failed_spots_are_not_tried_again():
-    from deploy.pick import avoid_failures
+    from deploy.pick import order_for_picking
 
     rot = np.tile(np.eye(3), (4, 1, 1))
     g = Grasps([1, 1, 2, 2], [[0, 0, 0], [0.05, 0, 0], [0.2, 0, 0], [0.3, 0, 0]], rot)
     s = np.array([0.9, 0.8, 0.7, 0.6])
-    g2, s2 = avoid_failures(g, s, [(1, np.array([0.001, 0, 0]))])
-    assert list(s2) == [0.8, 0.7, 0.6]  # the failed spot on object 1 is gone, order kept
-    g3, s3 = avoid_failures(g, s, [(2, np.array([0.9, 0, 0]))] * 3)
-    assert list(g3.object_id) == [1, 1, 2, 2]  # object 2 failed 3 times: behind the others
-    g4, _ = avoid_failures(g, s, [(1, np.array([0.9, 0, 0]))] * 3)
-    assert list(g4.object_id) == [2, 2, 1, 1]
+    g2, s2 = order_for_picking(g, s, [(1, np.array([0.001, 0, 0]))])
+    # the failed spot on object 1 is gone; object 1 failed once: behind object 2
+    assert list(s2) == [0.7, 0.6, 0.8]
+    g3, s3 = order_for_picking(g, s, [(2, np.array([0.9, 0, 0]))])
+    assert list(g3.object_id) == [1, 1, 2, 2] and list(s3) == [0.9, 0.8, 0.7, 0.6]
+    # fewest failures first, then free before loaded, ranking kept within a group
+    fails = [(1, np.array([0.9, 0, 0]))] * 2 + [(2, np.array([0.9, 0, 0]))]
+    assert list(order_for_picking(g, s, fails)[0].object_id) == [2, 2, 1, 1]
+    g5, s5 = order_for_picking(g, s, [], load={1: 50, 2: 0})
+    assert list(g5.object_id) == [2, 2, 1, 1] and list(s5) == [0.7, 0.6, 0.9, 0.8]
+    assert list(order_for_picking(g, s, [], load={1: 3, 2: 0})[0].object_id) == [1, 1, 2, 2]
+
+
+def _box_points(x0, x1, y0, y1, z, step=0.004):
+    xs, ys = np.meshgrid(np.arange(x0, x1, step), np.arange(y0, y1, step))
+    return np.stack([xs.ravel(), ys.ravel(), np.full(xs.size, z)], axis=1)
+
+
+def test_loads_finds_the_object_under_another():
+    from deploy.pick import loads
+
+    # a plank (1) with a box (2) lying across its middle, hiding the part beneath; a tall
+    # can (3) standing beside the plank, not on it
+    plank = _box_points(0.0, 0.20, 0.0, 0.06, 0.02)
+    plank = plank[(plank[:, 0] < 0.08) | (plank[:, 0] > 0.12)]  # occluded under the box
+    box = _box_points(0.08, 0.12, -0.02, 0.08, 0.06)
+    can = _box_points(0.0, 0.04, 0.09, 0.13, 0.15)
+    pts = np.concatenate([plank, box, can])
+    inst = np.concatenate([np.full(len(plank), 1), np.full(len(box), 2), np.full(len(can), 3)])
+    ld = loads(pts, inst)
+    assert ld[1] >= 10  # the box lies on the plank
+    assert ld[2] == 0 and ld[3] == 0  # nothing on the box; the can only stands beside
+
+
+def test_plan_first_caps_the_tries_per_object(twin):
+    planner = Planner(twin.kinematics, twin.limits)
+    top = frame_from_approach(np.array([[0.0, 0.0, -1.0]] * 4))
+    oid = next(iter(twin.objects))
+    p_obj = twin.object_positions()[oid]
+    far = [[1.6, 0.0, 0.05], [1.6, 0.1, 0.05], [1.6, 0.2, 0.05]]  # out of reach, one object
+    g = Grasps([99] * 3 + [oid], [*far, [p_obj[0], p_obj[1], 0.04]], top)
+    args = (twin.joint_positions(), twin.home, g, CollisionScene(np.zeros((0, 3))))
+    drop = np.array(twin.cfg.drop_xyz)
+    plan, i, why = plan_first(planner, *args, drop, 10, per_object=1)
+    assert i == 3 and plan is not None and len(why) == 1  # one try on the far object only
+    plan, i, why = plan_first(planner, *args, drop, 2, per_object=None)
+    assert plan is None and len(why) == 2  # top_k counts the failed tries
 
 
 def test_video_of_the_twin(twin, tmp_path):

@@ -59,3 +59,17 @@ def test_mass_follows_density_times_volume(library):
 def test_bad_level_is_refused(library):
     with pytest.raises(ValueError, match="level must be"):
         generate_clutter(library, ClutterConfig(level="4"))
+
+
+def test_redrop_puts_back_what_rolled_out(library):
+    # a small workspace: without re-drops objects roll out and are removed; with them the
+    # scene keeps more of the objects asked for, all inside the workspace and at rest
+    base = dict(seed=3, num_objects=10, level="1", workspace_half=0.12)
+    plain = generate_clutter(library, ClutterConfig(**base))
+    again = generate_clutter(library, ClutterConfig(**base, redrop_rounds=4))
+    assert len(plain.removed) > 0
+    assert len(again.objects) > len(plain.objects)
+    assert len(again.objects) + len(again.removed) == 10
+    assert again.at_rest
+    for o in again.objects:
+        assert np.all(np.abs(o.position[:2]) <= 0.12)
