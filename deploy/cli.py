@@ -94,6 +94,7 @@ def run_picks(
             search=search,
             top_k=cfg.top_k,
             per_object=cfg.per_object,
+            load_points=cfg.load_points,
             give_up_after=cfg.give_up_after,
         ),
         cup=cup.to_dict(),

@@ -68,6 +68,10 @@ class PickConfig:
     min_points: int = 60  #: an instance with fewer visible points is not a target
     lift_check: float = 0.05  #: m the held object must have risen
     layer: LayerConfig = field(default_factory=lambda: LayerConfig(min_score=0.2))
+    #: where no grasp of ``layer`` can be planned: more candidates, a tighter safety margin
+    fallback_layer: LayerConfig | None = field(
+        default_factory=lambda: LayerConfig(per_object=96, margin=0.005, min_score=0.1)
+    )
     plan: PlanConfig = field(default_factory=PlanConfig)
     search: bool = False  #: clear non-matching objects while no target is visible
     #: an object whose grasps failed this many times is given up on (left where it is and
@@ -207,11 +211,13 @@ def _empty_traj(names) -> JointTrajectory:
 
 
 def loads(points: np.ndarray, instance: np.ndarray, voxel: float = 0.005) -> dict[int, int]:
-    """Per instance, how many voxels of other instances lie on top of it: inside its
-    footprint seen from above (a 1 cm grid of its points, closed and hole-filled, since the
-    part under a covering object is hidden) and more than 1 cm above its top (the 90th
-    percentile of its heights). Objects under others carry their weight and are wedged by
-    them; lifting them first breaks the seal, so the pick loop takes them last."""
+    """Per instance, how many voxels of other instances rest on or in it: inside its
+    footprint seen from above (a 1 cm grid of its points, closed, hole-filled since the
+    part under a covering object is hidden, and eroded by a cell so that neighbours
+    touching its edge do not count) and more than 1 cm above its lowest observed point
+    within 2 cm (so an object inside a bowl counts, and one the target lies on does not).
+    Objects under others carry their weight and are wedged by them; lifting them first
+    breaks the seal, so the pick loop takes them last."""
     from scipy import ndimage
 
     pts = np.asarray(points, float)
@@ -228,17 +234,22 @@ def loads(points: np.ndarray, instance: np.ndarray, voxel: float = 0.005) -> dic
         p = pts[mine]
         lo = p[:, :2].min(axis=0) - 3 * cell
         ij = np.floor((p[:, :2] - lo) / cell).astype(int)
-        shape = ij.max(axis=0) + 4
+        shape = tuple(ij.max(axis=0) + 4)
         occ = np.zeros(shape, bool)
         occ[ij[:, 0], ij[:, 1]] = True
-        occ = ndimage.binary_fill_holes(ndimage.binary_closing(occ, iterations=2))
-        occ = ndimage.binary_erosion(occ)
-        top = float(np.percentile(p[:, 2], 90))
-        other = pts[(~mine) & (inst > 0) & (pts[:, 2] > top + 0.01)]
+        occ = ndimage.binary_erosion(
+            ndimage.binary_fill_holes(ndimage.binary_closing(occ, iterations=2))
+        )
+        zmin = np.full(shape, np.inf)
+        np.minimum.at(zmin, (ij[:, 0], ij[:, 1]), p[:, 2])
+        zmin = ndimage.minimum_filter(zmin, size=5, mode="constant", cval=np.inf)
+        zmin[~np.isfinite(zmin)] = np.percentile(p[:, 2], 10)
+        other = pts[(~mine) & (inst > 0)]
         oij = np.floor((other[:, :2] - lo) / cell).astype(int)
-        inside = np.all((oij >= 0) & (oij < shape), axis=1)
-        oij = oij[inside]
-        out[int(oid)] = int(occ[oij[:, 0], oij[:, 1]].sum())
+        inside = np.all((oij >= 0) & (oij < np.array(shape)), axis=1)
+        oz, oij = other[inside, 2], oij[inside]
+        on = occ[oij[:, 0], oij[:, 1]] & (oz > zmin[oij[:, 0], oij[:, 1]] + 0.01)
+        out[int(oid)] = int(on.sum())
     return out
 
 
@@ -309,15 +320,46 @@ def attempt(
     t = time.perf_counter()
     try:
         pobs = to_policy_observation(obs, seg, crop, planner)
-        pred = predict(pobs, policy, cup, cfg.layer)
     except ObservationError as e:
         log.warning("observation unusable: %s", e)
         return None
-    sel = np.isin(pred.grasps.object_id, list(want))
-    grasps, scores = pred.grasps.subset(sel), pred.scores[sel]
-    load = loads(pobs.points, instance_ids(pobs))
-    grasps, scores = order_for_picking(grasps, scores, list(failures), load, cfg.load_points)
-    timings["infer"] = time.perf_counter() - t
+    inst = instance_ids(pobs)
+    load = loads(pobs.points, inst)
+    held = {int(o): pobs.points[inst == o] for o in want}
+    q_now = robot.joint_positions()
+    scene = CollisionScene(pobs.points, pobs.instance)
+    layers = [cfg.layer] + ([cfg.fallback_layer] if cfg.fallback_layer is not None else [])
+    timings["infer"] = timings["plan"] = 0.0
+    for k, layer in enumerate(layers):
+        # the policy's ranked grasps, in the loop's order; where none of them can be planned,
+        # once more with the relaxed layer (more candidates, a tighter safety margin)
+        timings["layer"] = float(k)  # 1: the fallback layer ranked the logged candidates
+        t = time.perf_counter()
+        try:
+            pred = predict(pobs, policy, cup, layer)
+        except ObservationError as e:
+            log.warning("observation unusable: %s", e)
+            return None
+        sel = np.isin(pred.grasps.object_id, list(want))
+        grasps, scores = order_for_picking(
+            pred.grasps.subset(sel), pred.scores[sel], list(failures), load, cfg.load_points
+        )
+        timings["infer"] += time.perf_counter() - t
+        t = time.perf_counter()
+        plan, chosen, why = plan_first(
+            planner,
+            q_now,
+            robot.home,
+            grasps,
+            scene,
+            np.array(robot.cfg.drop_xyz),
+            cfg.top_k,
+            cfg.per_object,
+            held,
+        )
+        timings["plan"] += time.perf_counter() - t
+        if plan is not None:
+            break
     base = dict(
         index=index,
         stamp_ns=stamp,
@@ -333,20 +375,6 @@ def attempt(
     )
     if len(grasps) == 0:
         return _not_moved("no grasp", timings, base)
-    t = time.perf_counter()
-    q_now = robot.joint_positions()
-    scene = CollisionScene(pobs.points, pobs.instance)
-    plan, chosen, why = plan_first(
-        planner,
-        q_now,
-        robot.home,
-        grasps,
-        scene,
-        np.array(robot.cfg.drop_xyz),
-        cfg.top_k,
-        cfg.per_object,
-    )
-    timings["plan"] = time.perf_counter() - t
     if plan is None:
         return _not_moved(f"plan failed ({why[0] if why else 'no candidates'})", timings, base)
     timings["plan_chosen"] = plan.seconds
@@ -435,12 +463,21 @@ def _not_moved(reason: str, timings: dict, base: dict) -> AttemptRecord:
 
 
 def plan_first(
-    planner: Planner, q_now, home, grasps, scene, drop, top_k: int, per_object: int | None = None
+    planner: Planner,
+    q_now,
+    home,
+    grasps,
+    scene,
+    drop,
+    top_k: int,
+    per_object: int | None = None,
+    held: dict[int, np.ndarray] | None = None,
 ):
     """The first of the ranked ``grasps`` that can be planned (the paper's next-best order),
     trying ``top_k`` at most and ``per_object`` at most on one object (an object out of
     reach would otherwise use up the whole list): (plan, its index, the reasons the ones
-    tried before failed); (None, -1, reasons) if none."""
+    tried before failed); (None, -1, reasons) if none. ``held``: each object's observed
+    points, checked against the scene while carried."""
     why: list[str] = []
     tried: dict[int, int] = {}
     for i in range(len(grasps)):
@@ -451,7 +488,14 @@ def plan_first(
             continue
         tried[oid] = tried.get(oid, 0) + 1
         res = planner.plan_pick(
-            q_now, home, grasps.position[i], grasps.rotation[i], scene, oid, drop
+            q_now,
+            home,
+            grasps.position[i],
+            grasps.rotation[i],
+            scene,
+            oid,
+            drop,
+            None if held is None else held.get(oid),
         )
         if isinstance(res, PickPlan):
             return res, i, why

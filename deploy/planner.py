@@ -54,6 +54,8 @@ class PlanConfig:
     clearance: float = 0.01  #: m between arm spheres and cloud points
     table_z: float = 0.0  #: height of the support surface (m)
     table_half: float = 0.40  #: m, half size of the (square, centred) support surface
+    carry_raise: tuple[float, ...] = (0.0, 0.15, 0.30)  #: m raised above the lift before
+    #: the carry, tried in turn until the carried object clears the scene
     ik_seeds: int = 48
     seed: int = 0
 
@@ -91,6 +93,20 @@ class CollisionScene:
             p, r = exclude_near
             found &= np.linalg.norm(self.points[safe] - p, axis=2) > r
         return found.any(axis=1)
+
+
+def held_volume(points: np.ndarray, step: float = 0.015, pad: float = 0.01) -> np.ndarray:
+    """Points filling the box around an object's observed points (world axes, padded by
+    ``pad``): what a carried object may occupy. The camera sees one side of it; the hidden
+    back and underside are inside the box of the seen silhouette and heights."""
+    p = np.asarray(points, float)
+    lo, hi = p.min(axis=0) - pad, p.max(axis=0) + pad
+    axes = [
+        np.linspace(a, b, max(2, int(np.ceil((b - a) / step)) + 1))
+        for a, b in zip(lo, hi, strict=True)
+    ]
+    g = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
+    return g
 
 
 @dataclass
@@ -225,6 +241,33 @@ class Planner:
                 return f"{kept_names[np.argwhere(hit)[0][0] % len(kept_names)]} would hit the scene"
         return None
 
+    def carried_hits(
+        self,
+        traj: JointTrajectory,
+        held_local: np.ndarray,
+        scene: CollisionScene | None,
+        target: int | None,
+    ) -> str | None:
+        """Why the object held on the cup (its observed points in the tip frame) would hit
+        the cloud (other instances) or the table along ``traj``, or None. Planners that
+        check only the arm sweep the carried object through the pile."""
+        if len(held_local) == 0:
+            return None
+        q = traj.positions[:: max(1, len(traj) // 60)]
+        tips = self.kin.fk(q)
+        pts = (
+            np.einsum("sij,nj->sni", tips[:, :3, :3], held_local) + tips[:, None, :3, 3]
+        ).reshape(-1, 3)
+        h = self.cfg.table_half
+        on_table = (np.abs(pts[:, 0]) < h) & (np.abs(pts[:, 1]) < h)
+        if np.any(on_table & (pts[:, 2] < self.cfg.table_z - 0.005)):
+            return "the carried object would hit the table"
+        if scene is not None:
+            hit = scene.hits(pts, np.full(len(pts), self.cfg.clearance), exclude_instance=target)
+            if hit.any():
+                return "the carried object would hit the scene"
+        return None
+
     # ------------------------------------------------------------------ a whole pick
     def plan_pick(
         self,
@@ -235,10 +278,13 @@ class Planner:
         scene: CollisionScene | None,
         target: int | None,
         drop: np.ndarray,
+        held: np.ndarray | None = None,
     ) -> PickPlan | PlanFailure:
         """The five segments of one pick, or why it cannot be planned. ``scene``: the observed
         cloud for collision checks; ``target``: the instance id being picked (its points do
-        not count against the approach, lift and place)."""
+        not count against the approach, lift and place); ``held``: the target's observed
+        points (world frame, before the pick), carried with the cup and checked against
+        the scene on the way to the drop box (raised first where needed)."""
         t0 = time.perf_counter()
         cfg = self.cfg
         p = np.asarray(position, float)
@@ -282,6 +328,16 @@ class Planner:
             )
         if q_drop is None:
             return PlanFailure("drop point unreachable", time.perf_counter() - t0)
+        p_top = self.kin.fk(lift[-1])[:3, 3]
+        # raise options: straight up from the top of the lift before the carry
+        raises = []
+        for up in cfg.carry_raise:
+            if up <= 0:
+                raises.append([])
+                continue
+            r = self.straight(lift[-1], p_top, p_top + np.array([0.0, 0.0, up]), a)
+            if r is not None:
+                raises.append(r)
         t_ik = time.perf_counter() - t0
 
         def chain(qs, scale):
@@ -292,9 +348,13 @@ class Planner:
             "transit": None,
             "approach": chain([q_pre, *approach], cfg.slow),
             "lift": chain([approach[-1], *lift], cfg.slow),
-            "place": self.segment(lift[-1], q_drop, cfg.carry),
+            "place": None,
             "home": self.segment(q_drop, q_home),
         }
+        held_local = np.zeros((0, 3))
+        if held is not None and len(held):
+            t_c = self.kin.fk(approach[-1])
+            held_local = (held_volume(held) - t_c[:3, 3]) @ t_c[:3, :3]
         t_rk = time.perf_counter() - t0 - t_ik
         # near the contact the cup and tool touch the target by design
         near = (p, 0.03)
@@ -312,11 +372,23 @@ class Planner:
         for name, excl, skip in (
             ("approach", (target, near), True),
             ("lift", (target, near), True),
-            ("place", (target, None), False),
         ):
             why = self.collides(segs[name], scene, skip, *excl)
             if why:
                 return PlanFailure(f"{name}: {why}", time.perf_counter() - t0)
+        why = "no raise above the lift is reachable"
+        for r in raises:  # the lowest raise whose carry clears the scene, arm and object
+            top = r[-1] if r else lift[-1]
+            carry = self.segment(top, q_drop, cfg.carry)
+            why = self.collides(carry, scene, False, target) or self.carried_hits(
+                carry, held_local, scene, target
+            )
+            if why is None:
+                up = [chain([lift[-1], *r], cfg.slow)] if r else []
+                segs["place"] = JointTrajectory.concat([*up, carry])
+                break
+        if segs["place"] is None:
+            return PlanFailure(f"place: {why}", time.perf_counter() - t0)
         t_chk = time.perf_counter() - t0 - t_ik - t_rk
         key = dict(pre=q_pre, contact=approach[-1], lift=lift[-1], drop=q_drop)
         return PickPlan(segs, key, time.perf_counter() - t0, t_ik, t_rk, t_chk)

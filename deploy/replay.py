@@ -9,7 +9,7 @@ from __future__ import annotations
 import numpy as np
 
 from deploy.trial_log import read_trials
-from policy.layer import LayerConfig, predict
+from policy.layer import predict
 from policy.policies import get_policy
 from sim.suction.cup import CupSpec, load_cup
 
@@ -78,9 +78,14 @@ def replay_log(path, execute: bool = False, top: int = 5) -> dict:
 
         tcfg["camera"] = CameraIntrinsics(**tcfg["camera"])
         twin = SimFetch(TwinConfig(**tcfg), cup)
-    from deploy.pick import to_policy_observation
+    from deploy.pick import PickConfig, loads, order_for_picking, to_policy_observation
+    from policy.surface import instance_ids
 
+    pick_cfg = PickConfig()
+    pick_meta = meta.get("pick", {})
+    load_points = int(pick_meta.get("load_points", 10))
     rows = []
+    failures: list[tuple[int, np.ndarray]] = []  # as the loop knew them before each attempt
     for rec in tf.attempts:
         row = dict(index=rec.index, logged_success=rec.success, logged_reason=rec.reason)
         obs = rec.observation
@@ -88,9 +93,18 @@ def replay_log(path, execute: bool = False, top: int = 5) -> dict:
             row["ranking"] = "not checked (no masks logged)"
         else:
             pobs = to_policy_observation(obs, obs.seg, crop, planner)
-            pred = predict(pobs, policy, cup, LayerConfig(min_score=0.2))
+            layer = pick_cfg.fallback_layer if rec.timings.get("layer") == 1 else pick_cfg.layer
+            pred = predict(pobs, policy, cup, layer)
             keep = np.isin(pred.grasps.object_id, np.unique(rec.candidate_objects))
-            pos, objs = pred.grasps.position[keep], pred.grasps.object_id[keep]
+            # the loop's order: failed spots dropped, failed and loaded objects last
+            grasps, _ = order_for_picking(
+                pred.grasps.subset(keep),
+                pred.scores[keep],
+                failures,
+                loads(pobs.points, instance_ids(pobs)),
+                load_points,
+            )
+            pos, objs = grasps.position, grasps.object_id
             k = min(top, len(pos), len(rec.candidate_positions))
             same = (
                 k > 0
@@ -99,6 +113,8 @@ def replay_log(path, execute: bool = False, top: int = 5) -> dict:
             ) or (k == 0 and len(pos) == len(rec.candidate_positions) == 0)
             row["same_ranking"] = bool(same)
             row["compared"] = int(k)
+        if not rec.success and rec.chosen >= 0:
+            failures.append((rec.object_id, rec.candidate_positions[rec.chosen].copy()))
         if twin is not None and rec.planned is not None:
             row["replayed_success"] = _re_execute(twin, rec)
         rows.append(row)

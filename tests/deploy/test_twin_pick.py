@@ -12,7 +12,7 @@ from typer.testing import CliRunner
 
 from deploy.cli import app
 from deploy.pick import PickConfig, pick_all, plan_first
-from deploy.planner import CollisionScene, Planner
+from deploy.planner import CollisionScene, PickPlan, PlanFailure, Planner
 from deploy.trial_log import read_trials
 from sim.grasp import Grasps, frame_from_approach
 
@@ -191,7 +191,18 @@ def test_loads_finds_the_object_under_another():
     inst = np.concatenate([np.full(len(plank), 1), np.full(len(box), 2), np.full(len(can), 3)])
     ld = loads(pts, inst)
     assert ld[1] >= 10  # the box lies on the plank
-    assert ld[2] == 0 and ld[3] == 0  # nothing on the box; the can only stands beside
+    assert ld[2] == 0 and ld[3] == 0  # nothing on the box (the plank is under it); the can
+    # only stands beside
+    # a bowl (4): rim at 6 cm, inner wall down to 3 cm, a small part (5) lying inside it
+    # below the rim; the bowl carries the part
+    t = np.linspace(0, 2 * np.pi, 90, endpoint=False)
+    rim = np.stack([0.5 + 0.05 * np.cos(t), 0.05 * np.sin(t), np.full_like(t, 0.06)], 1)
+    wall = np.stack([0.5 + 0.035 * np.cos(t), 0.035 * np.sin(t), np.full_like(t, 0.03)], 1)
+    part = _box_points(0.49, 0.51, -0.01, 0.01, 0.045, step=0.002)
+    pts = np.concatenate([rim, wall, part])
+    inst = np.r_[np.full(len(rim) + len(wall), 4), np.full(len(part), 5)]
+    ld = loads(pts, inst)
+    assert ld[4] >= 10 and ld[5] == 0
 
 
 def test_plan_first_caps_the_tries_per_object(twin):
@@ -241,3 +252,26 @@ def test_prompt_matching_on_names_colours_categories():
     assert seg.matches("mugs") == {1, 2}
     assert seg.matches("red") == {1, 3}
     assert seg.matches("green cone") == set()
+
+
+def test_carried_object_is_raised_clear_of_the_table(twin):
+    from deploy.planner import PlanConfig
+
+    top = frame_from_approach(np.array([[0.0, 0.0, -1.0]]))
+    oid = next(iter(twin.objects))
+    p_obj = twin.object_positions()[oid]
+    grasp = np.array([p_obj[0], p_obj[1], 0.04])
+    # a tall object held at its top: its points reach 25 cm below the contact, so carried
+    # from the 15 cm lift it would sweep the table; raised 15 cm more it clears
+    held = grasp + np.outer(np.linspace(0.0, 0.25, 30), [0.0, 0.0, -1.0])
+    args = (twin.joint_positions(), twin.home, grasp, top[0], None, oid)
+    drop = np.array(twin.cfg.drop_xyz)
+    plan = Planner(twin.kinematics, twin.limits).plan_pick(*args, drop, held)
+    assert isinstance(plan, PickPlan), plan
+    lift_top = twin.kinematics.fk(plan.key_q["lift"])[2, 3]
+    place_z = twin.kinematics.fk(plan.segments["place"].positions)[:, 2, 3]
+    assert place_z.max() > lift_top + 0.14
+    no_raise = Planner(twin.kinematics, twin.limits, PlanConfig(carry_raise=(0.0,)))
+    fail = no_raise.plan_pick(*args, drop, held)
+    assert isinstance(fail, PlanFailure) and "carried object would hit the table" in fail.reason
+    assert isinstance(no_raise.plan_pick(*args, drop, None), PickPlan)  # nothing held: fine
