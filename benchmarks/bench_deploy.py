@@ -23,6 +23,7 @@ from deploy.planner import CollisionScene, PickPlan, Planner
 from deploy.sim_fetch import SimFetch, TwinConfig
 from policy.layer import LayerConfig, predict
 from policy.policies import get_policy
+from policy.surface import instance_ids
 
 
 def main() -> None:
@@ -44,6 +45,7 @@ def main() -> None:
     pobs = to_policy_observation(obs, obs.seg, workspace_crop(robot), planner)
     pred = predict(pobs, get_policy(args.policy), robot.cup, LayerConfig(min_score=0.2))
     scene = CollisionScene(pobs.points, pobs.instance)
+    inst = instance_ids(pobs)
     ik_rk, total, ok = [], [], 0
     for i in range(min(40, len(pred))):
         res = planner.plan_pick(
@@ -54,6 +56,7 @@ def main() -> None:
             scene,
             int(pred.grasps.object_id[i]),
             np.array(robot.cfg.drop_xyz),
+            pobs.points[inst == pred.grasps.object_id[i]],  # carried-object check, as the loop
         )
         total.append(res.seconds)
         if isinstance(res, PickPlan):
