@@ -131,7 +131,7 @@ def trial_report(paths: list[str | Path] | str | Path) -> dict[str, Any]:
     runs: list[dict[str, Any]] = []
     for i, path in enumerate(paths):
         try:
-            tf = read_trials(path)
+            tf = read_trials(path, outcomes_only=True)
         except TrialLogError as e:
             files.append({"path": str(path), "attempts": 0, "intact": False, "error": str(e)})
             errors.append({"path": str(path), "error": str(e)})
@@ -142,7 +142,7 @@ def trial_report(paths: list[str | Path] | str | Path) -> dict[str, Any]:
         files.append(
             {
                 "path": str(path),
-                "attempts": len(tf.attempts),
+                "attempts": len(tf.outcomes),
                 "intact": tf.intact,
                 "error": tf.error,
             }
@@ -158,12 +158,12 @@ def trial_report(paths: list[str | Path] | str | Path) -> dict[str, Any]:
                 "num_objects": _num_objects(meta),
                 "attempts": [
                     {
-                        "level": a.level or run_level,
-                        "policy": a.policy or run_policy,
-                        "success": bool(a.success),
-                        "object_id": int(a.object_id),
+                        "level": str(a.get("level") or run_level),
+                        "policy": str(a.get("policy") or run_policy),
+                        "success": bool(a.get("success")),
+                        "object_id": int(a.get("object_id", -1)),
                     }
-                    for a in tf.attempts
+                    for a in tf.outcomes
                 ],
             }
         )

@@ -350,6 +350,9 @@ class TrialFile:
     error: str | None = None  #: what went wrong when not intact
     topics: set[str] = field(default_factory=set)
     path: str = ""
+    #: each complete attempt's ``/attempt/outcome`` JSON (success, reason, object, level,
+    #: policy, timings, ...); with ``outcomes_only`` the only thing read
+    outcomes: list[dict[str, Any]] = field(default_factory=list)
 
 
 def _rebuild(msgs: dict[str, list[Any]], out: dict[str, Any]) -> AttemptRecord:
@@ -464,17 +467,20 @@ def _check_mcap(p: Path) -> None:
         )
 
 
-def read_trials(path: str | Path) -> TrialFile:
+def read_trials(path: str | Path, outcomes_only: bool = False) -> TrialFile:
     """Every complete attempt of a trial log (one whose ``/attempt/outcome`` was read).
 
     A truncated or corrupt file does not raise: the attempts before the damage come back
     with ``intact=False`` and ``error`` saying what happened. A missing or non-MCAP path
-    raises :class:`TrialLogError`.
+    raises :class:`TrialLogError`. ``outcomes_only``: decode only the outcome of each
+    attempt (``TrialFile.outcomes``; ``attempts`` stays empty): what a report needs, at a
+    fraction of the cost of decoding images and clouds. CRCs are checked either way.
     """
     p = Path(path)
     _check_mcap(p)
     metadata: dict[str, Any] = {}
     attempts: list[AttemptRecord] = []
+    outcomes: list[dict[str, Any]] = []
     topics: set[str] = set()
     problems: list[str] = []
     schemas: dict[int, Schema] = {}
@@ -484,9 +490,9 @@ def read_trials(path: str | Path) -> TrialFile:
     fatal: str | None = None
 
     def where() -> str:
-        if not attempts:
+        if not outcomes:
             return "before the first complete attempt"
-        return f"after {len(attempts)} complete attempt(s) (last index {attempts[-1].index})"
+        return f"after {len(outcomes)} complete attempt(s) (last index {outcomes[-1].get('index')})"
 
     with open(p, "rb") as f:
         size = os.fstat(f.fileno()).st_size
@@ -509,12 +515,17 @@ def read_trials(path: str | Path) -> TrialFile:
                     schema = schemas.get(ch.schema_id)
                     if schema is None or ch.topic not in TOPIC_TYPES:
                         continue  # not ours: keep the file readable with extra topics
+                    if outcomes_only and ch.topic != TOPIC_OUTCOME:
+                        pending[ch.topic].append(None)  # counted, not decoded
+                        continue
                     pending[ch.topic].append(rm.deserialize(record.data, schema.name))
                     if ch.topic == TOPIC_OUTCOME:
                         msgs, pending = pending, defaultdict(list)
                         try:
                             out = json.loads(rm.from_string(msgs[TOPIC_OUTCOME][-1]))
-                            attempts.append(_rebuild(msgs, out))
+                            if not outcomes_only:
+                                attempts.append(_rebuild(msgs, out))
+                            outcomes.append(out)
                         except (ValueError, KeyError, TypeError) as e:
                             problems.append(f"attempt skipped {where()}: {e}")
         except EndOfFile as e:
@@ -539,4 +550,5 @@ def read_trials(path: str | Path) -> TrialFile:
         error="; ".join(errors) if errors else None,
         topics=topics,
         path=str(p),
+        outcomes=outcomes,
     )

@@ -258,6 +258,21 @@ def test_truncation_after_second_attempt_keeps_complete_attempts(log3, tmp_path)
     assert tf.attempts == [] and not tf.intact and "before the first complete attempt" in tf.error
 
 
+def test_outcomes_only_reads_the_same_outcomes(log3, tmp_path):
+    path, recs = log3
+    full, fast = read_trials(path), read_trials(path, outcomes_only=True)
+    assert fast.attempts == [] and fast.intact and fast.metadata == full.metadata
+    assert fast.outcomes == full.outcomes and len(fast.outcomes) == len(recs)
+    assert [o["success"] for o in fast.outcomes] == [r.success for r in recs]
+    assert [o["reason"] for o in fast.outcomes] == [r.reason for r in recs]
+    data = path.read_bytes()  # a truncated log: the same complete attempts, the same error
+    p = tmp_path / "cut.mcap"
+    p.write_bytes(data[: len(data) * 3 // 4])
+    a, b = read_trials(p), read_trials(p, outcomes_only=True)
+    assert not b.intact and b.outcomes == a.outcomes and len(a.attempts) == len(a.outcomes)
+    assert "truncated" in b.error
+
+
 def test_every_cut_point_is_safe(log3, tmp_path):
     path, _ = log3
     data = path.read_bytes()
