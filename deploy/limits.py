@@ -20,6 +20,10 @@ class LimitError(SimError):
     """A trajectory breaks a joint, velocity, acceleration or jerk limit."""
 
 
+#: rad a continuous joint may be beyond +-pi in a checked trajectory (tracking overshoot)
+CONTINUOUS_SLACK = 0.25
+
+
 @dataclass(frozen=True)
 class RobotLimits:
     names: tuple[str, ...]
@@ -29,25 +33,34 @@ class RobotLimits:
     acceleration: np.ndarray
     jerk: np.ndarray
     hard_velocity: np.ndarray  #: (n,) URDF limits, what the check enforces
+    #: (n,) bool: continuous joints. They have no position limit; planning keeps them in
+    #: [-pi, pi] (``bounds``) while the check allows CONTINUOUS_SLACK beyond, so a joint that
+    #: tracked a little past pi is not locked out of every later trajectory
+    continuous: np.ndarray | None = None
 
     @property
     def bounds(self) -> np.ndarray:
-        return np.stack([self.lower, self.upper], axis=1)
+        """(n, 2) position bounds for planning (IK and seeds)."""
+        b = np.stack([self.lower, self.upper], axis=1)
+        if self.continuous is not None:
+            b[self.continuous] = [-np.pi, np.pi]
+        return b
 
 
 def load_limits(urdf: Path, names: list[str], yaml_path: Path | None = None) -> RobotLimits:
     """Limits of joints ``names`` from the URDF and the YAML (acceleration, jerk, scaling)."""
     cfg = yaml.safe_load(Path(yaml_path or DEFAULT_LIMITS).read_text())
     joints = {j.get("name"): j for j in ET.parse(urdf).getroot().iter("joint")}
-    lo, hi, vel, acc, jerk = [], [], [], [], []
+    lo, hi, vel, acc, jerk, cont = [], [], [], [], [], []
     for n in names:
         if n not in joints:
             raise LimitError(f"joint {n} is not in {urdf}")
         j = joints[n]
         lim = j.find("limit")
-        if j.get("type") == "continuous" or lim is None or lim.get("lower") is None:
-            lo.append(-np.pi)
-            hi.append(np.pi)
+        cont.append(j.get("type") == "continuous" or lim is None or lim.get("lower") is None)
+        if cont[-1]:
+            lo.append(-np.pi - CONTINUOUS_SLACK)
+            hi.append(np.pi + CONTINUOUS_SLACK)
         else:
             lo.append(float(lim.get("lower")))
             hi.append(float(lim.get("upper")))
@@ -70,6 +83,7 @@ def load_limits(urdf: Path, names: list[str], yaml_path: Path | None = None) -> 
         np.array(acc),
         np.array(jerk),
         vel,
+        np.array(cont, bool),
     )
 
 

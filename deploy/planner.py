@@ -114,9 +114,9 @@ class PickPlan:
     segments: dict[str, JointTrajectory]  #: transit, approach, lift, place, home
     key_q: dict[str, np.ndarray]
     seconds: float
-    ik_seconds: float = 0.0
-    ruckig_seconds: float = 0.0
-    check_seconds: float = 0.0
+    ik_seconds: float = 0.0  #: in IK, raise and straight segments included
+    ruckig_seconds: float = 0.0  #: in ruckig
+    check_seconds: float = 0.0  #: the rest: collision checks of arm and carried object
 
 
 @dataclass
@@ -131,9 +131,11 @@ class Planner:
         self.kin, self.limits, self.cfg = kin, limits, cfg
         self.otg = Ruckig(8)
         rng = np.random.default_rng(cfg.seed)
-        self._random_seeds = rng.uniform(limits.lower, limits.upper, (cfg.ik_seeds, 8))
+        b = limits.bounds
+        self._random_seeds = rng.uniform(b[:, 0], b[:, 1], (cfg.ik_seeds, 8))
         self._random_seeds[:, 0] = rng.uniform(0.15, limits.upper[0], cfg.ik_seeds)
         self._good: list[np.ndarray] = []  # solutions found before: good seeds for the next
+        self._ik_s = self._ruckig_s = 0.0  # time spent in IK and in ruckig, for PickPlan
 
     # ------------------------------------------------------------------ pieces
     def seeds(self, *first: np.ndarray) -> np.ndarray:
@@ -143,14 +145,23 @@ class Planner:
     def solve(self, position, approach, *first, local: bool = False) -> np.ndarray | None:
         """IK from the given seeds first; ``local``: only from them (stay on their branch,
         as a straight segment must)."""
+        t = time.perf_counter()
         seeds = np.array(first, float).reshape(-1, 8) if local else self.seeds(*first)
         r = self.kin.ik(position, approach, seeds)
+        self._ik_s += time.perf_counter() - t
         if r.q is not None:
             self._good.append(r.q)
         return r.q
 
     def segment(self, q0: np.ndarray, q1: np.ndarray, scale: float = 1.0) -> JointTrajectory:
         """Jerk-limited time-optimal rest-to-rest motion q0 -> q1 (ruckig), sampled at dt."""
+        t = time.perf_counter()
+        try:
+            return self._segment(q0, q1, scale)
+        finally:
+            self._ruckig_s += time.perf_counter() - t
+
+    def _segment(self, q0: np.ndarray, q1: np.ndarray, scale: float) -> JointTrajectory:
         lim = self.limits
         inp = InputParameter(8)
         inp.current_position = list(map(float, q0))
@@ -286,6 +297,7 @@ class Planner:
         points (world frame, before the pick), carried with the cup and checked against
         the scene on the way to the drop box (raised first where needed)."""
         t0 = time.perf_counter()
+        ik0, rk0 = self._ik_s, self._ruckig_s
         cfg = self.cfg
         p = np.asarray(position, float)
         a = np.asarray(rotation, float)[:, 0]
@@ -329,16 +341,6 @@ class Planner:
         if q_drop is None:
             return PlanFailure("drop point unreachable", time.perf_counter() - t0)
         p_top = self.kin.fk(lift[-1])[:3, 3]
-        # raise options: straight up from the top of the lift before the carry
-        raises = []
-        for up in cfg.carry_raise:
-            if up <= 0:
-                raises.append([])
-                continue
-            r = self.straight(lift[-1], p_top, p_top + np.array([0.0, 0.0, up]), a)
-            if r is not None:
-                raises.append(r)
-        t_ik = time.perf_counter() - t0
 
         def chain(qs, scale):
             parts = [self.segment(x, y, scale) for x, y in zip(qs[:-1], qs[1:], strict=True)]
@@ -355,7 +357,6 @@ class Planner:
         if held is not None and len(held):
             t_c = self.kin.fk(approach[-1])
             held_local = (held_volume(held) - t_c[:3, 3]) @ t_c[:3, :3]
-        t_rk = time.perf_counter() - t0 - t_ik
         # near the contact the cup and tool touch the target by design
         near = (p, 0.03)
         why = None
@@ -377,7 +378,12 @@ class Planner:
             if why:
                 return PlanFailure(f"{name}: {why}", time.perf_counter() - t0)
         why = "no raise above the lift is reachable"
-        for r in raises:  # the lowest raise whose carry clears the scene, arm and object
+        for up in cfg.carry_raise:  # the lowest raise whose carry clears the scene, arm, object
+            r = []
+            if up > 0:  # straight up from the top of the lift (planned only where needed)
+                r = self.straight(lift[-1], p_top, p_top + np.array([0.0, 0.0, up]), a)
+                if r is None:
+                    continue
             top = r[-1] if r else lift[-1]
             carry = self.segment(top, q_drop, cfg.carry)
             why = self.collides(carry, scene, False, target) or self.carried_hits(
@@ -389,6 +395,7 @@ class Planner:
                 break
         if segs["place"] is None:
             return PlanFailure(f"place: {why}", time.perf_counter() - t0)
+        t_ik, t_rk = self._ik_s - ik0, self._ruckig_s - rk0
         t_chk = time.perf_counter() - t0 - t_ik - t_rk
         key = dict(pre=q_pre, contact=approach[-1], lift=lift[-1], drop=q_drop)
         return PickPlan(segs, key, time.perf_counter() - t0, t_ik, t_rk, t_chk)

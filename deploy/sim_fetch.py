@@ -237,9 +237,7 @@ class SimFetch:
     def _home_pose(self) -> np.ndarray:
         """The arm at rest beside the table, above its top and out of the camera's view."""
         rng = np.random.default_rng(0)
-        seeds = np.concatenate(
-            [TUCK[None], rng.uniform(self.limits.lower, self.limits.upper, (64, 8))]
-        )
+        seeds = np.concatenate([TUCK[None], rng.uniform(*self.limits.bounds.T, (64, 8))])
         seeds[:, 0] = TUCK[0]
         r = self.kinematics.ik(np.array(self.cfg.home_xyz), np.array([0.0, 0.0, -1.0]), seeds)
         if r.q is None:

@@ -102,3 +102,23 @@ def test_limits_refuse_what_breaks_them(kin):
     wrong.joint_names = wrong.joint_names[::-1]
     with pytest.raises(LimitError, match="joints"):
         check_trajectory(wrong, lim)
+
+
+def test_continuous_joint_past_pi_is_not_locked_out(kin):
+    # a continuous joint that tracked a little past -pi must still be allowed to move back;
+    # planning keeps it within [-pi, pi]
+    _, lim = kin
+    i = list(lim.names).index("forearm_roll_joint")
+    assert lim.continuous[i] and not lim.continuous[0]
+    assert np.allclose(lim.bounds[i], [-np.pi, np.pi])
+    t = np.linspace(0.0, 4.0, 121)
+    q = np.tile(np.clip(np.zeros(8), lim.bounds[:, 0], lim.bounds[:, 1]), (len(t), 1))
+    q[:, 0] = 0.3
+    s = 0.5 - 0.5 * np.cos(np.pi * t / t[-1])
+    q[:, i] = -3.20 + 0.3 * s  # from 0.06 rad beyond -pi back inside
+    v = np.gradient(q, t, axis=0)
+    check_trajectory(JointTrajectory(list(lim.names), t, q, v, np.gradient(v, t, axis=0)), lim)
+    q[:, i] = -3.20 - 0.3 * s  # but not on to 0.36 rad beyond
+    v = np.gradient(q, t, axis=0)
+    with pytest.raises(LimitError, match="forearm_roll_joint position below"):
+        check_trajectory(JointTrajectory(list(lim.names), t, q, v, np.gradient(v, t, axis=0)), lim)
