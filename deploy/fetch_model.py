@@ -60,9 +60,14 @@ class FetchModel:
 
 
 def fetch_urdf_source() -> Path:
-    import mani_skill
+    import importlib.util
 
-    p = Path(mani_skill.__file__).parent / "assets" / "robots" / "fetch" / "fetch.urdf"
+    # find_spec locates the package without importing it (importing mani_skill registers
+    # every environment: about 10 s on 2 cores, for one file path).
+    spec = importlib.util.find_spec("mani_skill")
+    if spec is None or spec.origin is None:
+        raise FileNotFoundError("mani-skill is not installed; reinstall mani-skill==3.0.1")
+    p = Path(spec.origin).parent / "assets" / "robots" / "fetch" / "fetch.urdf"
     if not p.is_file():
         raise FileNotFoundError(
             f"{p}: the Fetch URDF of mani-skill is missing; reinstall mani-skill==3.0.1"

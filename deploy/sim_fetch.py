@@ -421,17 +421,19 @@ class SimFetch:
         rec_t, rec_q, rec_v = [], [], []
         t0 = self.sim_time
         completed, reason = True, ""
+        # The drive targets at every step, interpolated for all steps at once.
+        ts = np.minimum(np.arange(n) * dt, traj.duration)
+        q_all = np.stack([np.interp(ts, traj.times, traj.positions[:, i]) for i in range(8)], 1)
+        v_all = np.stack([np.interp(ts, traj.times, traj.velocities[:, i]) for i in range(8)], 1)
+        arm = [self._joints[self._active[i]] for i in self._arm_idx]
         for k in range(n):
             if self._stop.is_set():
                 completed, reason = False, "stopped"
                 break
-            t = min(k * dt, traj.duration)
-            qd = np.array([np.interp(t, traj.times, traj.positions[:, i]) for i in range(8)])
-            vd = np.array([np.interp(t, traj.times, traj.velocities[:, i]) for i in range(8)])
-            self._target[self._arm_idx] = qd
-            vel = np.zeros_like(self._target)
-            vel[self._arm_idx] = vd
-            self._apply_targets(self._target, vel)
+            self._target[self._arm_idx] = q_all[k]
+            for j, qk, vk in zip(arm, q_all[k].tolist(), v_all[k].tolist()):
+                j.set_drive_target(qk)
+                j.set_drive_velocity_target(vk)
             self._step()
             if k % self.cfg.record_every == 0 or k == n - 1:
                 rec_t.append(self.sim_time - t0)
