@@ -57,17 +57,25 @@ def check_run(
     """Every check of a pick run that needs no scene, before anything is built or opened
     (so a refused run leaves an existing log and video untouched): the cup spec, or
     :class:`SimError` naming the option that is wrong."""
-    from deploy.pick import parse_prompt
     from policy.policies import POLICIES
+    from policy.segmentation.prompt import parse_prompt
     from sim.files import check_output_file
     from sim.suction.cup import load_cup
 
     if robot_kind not in ROBOTS:
         raise ConfigError(f"--robot {robot_kind!r}: choose one of {', '.join(ROBOTS)}")
     if robot_kind == "ros2":
+        import importlib.util
+
+        if importlib.util.find_spec("rclpy") is None:
+            raise ConfigError(
+                "--robot ros2 needs rclpy, which is not installed: install ROS 2 Jazzy's "
+                "rclpy (see README, 'ROS 2'), or use --robot sim (the twin)"
+            )
         raise ConfigError(
-            "--robot ros2: the ros2 robot needs a segmenter (text-prompt segmentation "
-            "arrives with its issue); use --robot sim for now"
+            "--robot ros2: the pick loop needs the robot's workspace, kinematics and limits, "
+            "which the ROS 2 adapter does not give yet (the robot-boundary issue); masks "
+            "come from --segmenter geometric; use --robot sim for now"
         )
     if level not in LEVELS:
         raise ConfigError(f"--level {level!r}: choose one of {', '.join(LEVELS)}")
@@ -116,6 +124,8 @@ def run_picks(
     preset: str | None = None,
     depth_model: str = "carmine",
     calibration_error: bool = True,
+    segmenter: str | None = None,
+    weights: str | None = None,
 ) -> dict:
     """The body of ``pick-all`` / ``pick``: returns the run summary.
 
@@ -125,9 +135,15 @@ def run_picks(
     or the video is opened. With ``overwrite`` an existing log is kept whole until the run
     ends and then replaced (see :class:`deploy.trial_log.TrialLogger`); stderr says so.
     """
-    from deploy.pick import PickConfig, TwinSegmenter, no_match_message, pick_all
+    from deploy.pick import PickConfig, catalogue, first_look, pick_all
     from deploy.sim_fetch import CalibrationError, SimFetch, TwinConfig
     from deploy.trial_log import TrialLogger
+    from policy.segmentation import (
+        SegmenterConfig,
+        default_segmenter_name,
+        get_segmenter,
+    )
+    from policy.segmentation.prompt import match_catalogue, parse_prompt
     from sim.depth_model import check_depth_model, sensing_record
 
     if preset is not None:
@@ -135,6 +151,7 @@ def run_picks(
             raise ConfigError(f"--preset {preset!r}: choose one of {', '.join(TWIN_PRESETS)}")
         num_objects, level = TWIN_PRESETS[preset]
     check_depth_model(depth_model)
+    seg_cfg = SegmenterConfig(segmenter or default_segmenter_name(weights), weights=weights)
     cup = check_run(
         prompt=prompt,
         robot_kind=robot_kind,
@@ -156,15 +173,20 @@ def run_picks(
         depth_model=depth_model,
         calibration=CalibrationError() if calibration_error else CalibrationError.none(),
     )
+    # models load before the twin is built: missing weights are a clear error, at once
+    seg = None if seg_cfg.name == "sim" else get_segmenter(seg_cfg)
     robot = SimFetch(twin_cfg, cup)
-    segmenter = TwinSegmenter(
-        {
-            oid: dict(name=o.name, color=o.color, category=o.category)
-            for oid, o in robot.objects.items()
-        }
-    )
-    if not segmenter.matches(prompt):
-        raise ConfigError(no_match_message(prompt, segmenter))
+    cat = catalogue(robot)
+    if seg_cfg.name == "sim":
+        seg = get_segmenter(seg_cfg, truth=lambda: robot.last_truth, catalogue=cat)
+        if not match_catalogue(parse_prompt(prompt), cat):
+            names = ", ".join(sorted({o["name"] for o in cat.values()}))
+            raise ConfigError(
+                f"--prompt {prompt!r}: nothing in the scene matches (the scene holds: "
+                f"{names}); name one of them"
+            )
+    else:
+        first_look(robot, seg, prompt, search)  # refused here, before the log is opened
     cfg = PickConfig(
         policy=policy,
         prompt=prompt,
@@ -186,6 +208,7 @@ def run_picks(
         },
         twin=asdict(twin_cfg),
         sensing=sensing_record(twin_cfg.depth_model),
+        segmenter=asdict(seg_cfg),
         pick=dict(
             policy=policy,
             prompt=prompt,
@@ -229,7 +252,7 @@ def run_picks(
                     err=True,
                 )
 
-        res = pick_all(robot, cup, cfg, segmenter=segmenter, on_attempt=on_attempt)
+        res = pick_all(robot, cup, cfg, segmenter=seg, on_attempt=on_attempt)
     finally:
         if logger is not None:
             logger.close()
@@ -251,6 +274,7 @@ def run_picks(
             depth_model=depth_model,
             calibration_error=calibration_error,
         ),
+        segmenter=seg_cfg.name,
         attempts=len(res.attempts),
         successes=res.successes,
         success_rate=(res.successes / len(res.attempts)) if res.attempts else None,
@@ -319,97 +343,83 @@ def _pick_command(search: bool, as_json: bool, verbose: bool, **opts) -> None:
     print(json.dumps(res)) if as_json else typer.echo(_summary_line(res))
 
 
-@app.command(name="pick-all")
-def pick_all_cmd(
-    prompt: str = typer.Option(
-        "all objects", help="What to pick (the twin matches names, colours, categories)."
-    ),
-    robot: str = typer.Option("sim", help=_ROBOT_HELP),
-    policy: str = typer.Option("analytic", help=_POLICY_HELP),
-    scene: int = typer.Option(0, min=0, help="Twin scene seed."),
-    num_objects: int = typer.Option(
-        10, min=1, max=MAX_OBJECTS, help="Objects dropped into the twin scene."
-    ),
-    level: str = typer.Option("1", help=_LEVEL_HELP),
-    max_attempts: int = typer.Option(None, min=0, help=_ATTEMPTS_HELP),
-    give_up_after: int = typer.Option(2, min=0, help=_GIVE_UP_HELP),
-    log_file: Path = typer.Option(None, "--log", help=_LOG_HELP),
-    video: Path = typer.Option(None, help="Third-person MP4 of the twin's run."),
-    overwrite: bool = typer.Option(False, "--overwrite", help=_OVERWRITE_HELP),
-    cup: str = typer.Option("bellows_15mm", help="Cup preset or YAML file."),
-    preset: str = typer.Option(None, help=_PRESET_HELP),
-    depth_model: str = typer.Option("carmine", help=_DEPTH_HELP),
-    calibration_error: bool = typer.Option(True, help=_CALIB_HELP),
-    as_json: bool = typer.Option(False, "--json", help="Print one JSON object on stdout."),
-    verbose: bool = typer.Option(False, "--verbose", "-v"),
-) -> None:
-    """Pick every object matching the prompt until the table is clear."""
-    _pick_command(
-        False,
-        as_json,
-        verbose,
-        prompt=prompt,
-        robot_kind=robot,
-        policy=policy,
-        seed=scene,
-        num_objects=num_objects,
-        level=level,
-        max_attempts=max_attempts,
-        give_up_after=give_up_after,
-        log_path=log_file,
-        video=video,
-        overwrite=overwrite,
-        cup_name=cup,
-        preset=preset,
-        depth_model=depth_model,
-        calibration_error=calibration_error,
-    )
+_SEGMENTER_HELP = (
+    "Instance masks from: geometric (RGB-D alone, no weights; the default) | "
+    "groundingdino-sam (needs --weights; the default when they are given) | sim (the "
+    "renderer's masks: an ablation's upper bound, twin only)."
+)
+_WEIGHTS_HELP = (
+    "groundingdino-sam weights: a folder with grounding-dino/ and sam/ (Hugging Face "
+    "save_pretrained folders), or DINO,SAM."
+)
 
 
-@app.command(name="pick")
-def pick_cmd(
-    prompt: str = typer.Option(..., help='The target, e.g. "the red mug".'),
-    robot: str = typer.Option("sim", help=_ROBOT_HELP),
-    policy: str = typer.Option("analytic", help=_POLICY_HELP),
-    scene: int = typer.Option(0, min=0, help="Twin scene seed."),
-    num_objects: int = typer.Option(
-        10, min=1, max=MAX_OBJECTS, help="Objects dropped into the twin scene."
-    ),
-    level: str = typer.Option("1", help=_LEVEL_HELP),
-    max_attempts: int = typer.Option(None, min=0, help=_ATTEMPTS_HELP),
-    give_up_after: int = typer.Option(2, min=0, help=_GIVE_UP_HELP),
-    log_file: Path = typer.Option(None, "--log", help=_LOG_HELP),
-    video: Path = typer.Option(None, help="Third-person MP4 of the twin's run."),
-    overwrite: bool = typer.Option(False, "--overwrite", help=_OVERWRITE_HELP),
-    cup: str = typer.Option("bellows_15mm", help="Cup preset or YAML file."),
-    preset: str = typer.Option(None, help=_PRESET_HELP),
-    depth_model: str = typer.Option("carmine", help=_DEPTH_HELP),
-    calibration_error: bool = typer.Option(True, help=_CALIB_HELP),
-    as_json: bool = typer.Option(False, "--json", help="Print one JSON object on stdout."),
-    verbose: bool = typer.Option(False, "--verbose", "-v"),
-) -> None:
-    """Pick only the objects matching the prompt; while none is visible, clear the others.
-    A prompt that matches no object of the scene is refused (nothing to search for)."""
-    _pick_command(
-        True,
-        as_json,
-        verbose,
-        prompt=prompt,
-        robot_kind=robot,
-        policy=policy,
-        seed=scene,
-        num_objects=num_objects,
-        level=level,
-        max_attempts=max_attempts,
-        give_up_after=give_up_after,
-        log_path=log_file,
-        video=video,
-        overwrite=overwrite,
-        cup_name=cup,
-        preset=preset,
-        depth_model=depth_model,
-        calibration_error=calibration_error,
-    )
+def _pick_cli(name: str, search: bool, prompt_option, doc: str) -> None:
+    """Register ``pick-all`` / ``pick``: one option list for both (they differ in the
+    prompt's default and in ``search``)."""
+
+    def command(
+        prompt: str = prompt_option,
+        robot: str = typer.Option("sim", help=_ROBOT_HELP),
+        policy: str = typer.Option("analytic", help=_POLICY_HELP),
+        segmenter: str = typer.Option(None, help=_SEGMENTER_HELP),
+        weights: str = typer.Option(None, help=_WEIGHTS_HELP),
+        scene: int = typer.Option(0, min=0, help="Twin scene seed."),
+        num_objects: int = typer.Option(
+            10, min=1, max=MAX_OBJECTS, help="Objects dropped into the twin scene."
+        ),
+        level: str = typer.Option("1", help=_LEVEL_HELP),
+        max_attempts: int = typer.Option(None, min=0, help=_ATTEMPTS_HELP),
+        give_up_after: int = typer.Option(2, min=0, help=_GIVE_UP_HELP),
+        log_file: Path = typer.Option(None, "--log", help=_LOG_HELP),
+        video: Path = typer.Option(None, help="Third-person MP4 of the twin's run."),
+        overwrite: bool = typer.Option(False, "--overwrite", help=_OVERWRITE_HELP),
+        cup: str = typer.Option("bellows_15mm", help="Cup preset or YAML file."),
+        preset: str = typer.Option(None, help=_PRESET_HELP),
+        depth_model: str = typer.Option("carmine", help=_DEPTH_HELP),
+        calibration_error: bool = typer.Option(True, help=_CALIB_HELP),
+        as_json: bool = typer.Option(False, "--json", help="Print one JSON object on stdout."),
+        verbose: bool = typer.Option(False, "--verbose", "-v"),
+    ) -> None:
+        _pick_command(
+            search,
+            as_json,
+            verbose,
+            prompt=prompt,
+            robot_kind=robot,
+            policy=policy,
+            segmenter=segmenter,
+            weights=weights,
+            seed=scene,
+            num_objects=num_objects,
+            level=level,
+            max_attempts=max_attempts,
+            give_up_after=give_up_after,
+            log_path=log_file,
+            video=video,
+            overwrite=overwrite,
+            cup_name=cup,
+            preset=preset,
+            depth_model=depth_model,
+            calibration_error=calibration_error,
+        )
+
+    command.__doc__ = doc
+    app.command(name=name)(command)
+
+
+_pick_cli(
+    "pick-all",
+    False,
+    typer.Option("all objects", help="What to pick: 'all objects', or colour / shape words."),
+    "Pick every object matching the prompt until the table is clear.",
+)
+_pick_cli(
+    "pick",
+    True,
+    typer.Option(..., help='The target, e.g. "the red box".'),
+    "Pick only the objects matching the prompt; while none is visible, clear the others.",
+)
 
 
 @app.command()

@@ -2,14 +2,20 @@
 
 ``pick_all`` clears every object matching the prompt; ``pick`` takes only the matching
 ones and, while none is visible, clears the others to uncover them (the paper's search).
-The grasp source is a policy name and the masks a segmenter name, so the learned policy
-and the text-prompt segmenter plug in without changing this loop.
+The grasp source is a policy name and the masks come from a segmenter
+(:mod:`policy.segmentation`: ``geometric`` by default, from RGB-D alone), so the loop runs
+the same on the twin and on a real robot.
+
+A segmenter's instance ids hold for one frame only. What the loop must remember across
+frames (where grasps failed, which objects it gave up on) it keeps as points in the world:
+a failure is the spot the cup was on, and each new frame's instance under that spot is the
+object that failed. Where the robot is the twin, each attempt is also credited to the true
+object under the chosen instance (the renderer's masks), for reports only.
 """
 
 from __future__ import annotations
 
 import logging
-import re
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -21,112 +27,13 @@ from deploy.types import AttemptRecord, JointTrajectory, RobotObservation, Vacuu
 from policy.layer import LayerConfig, predict
 from policy.observation import ObservationError, normals_from_depth
 from policy.policies import get_policy
+from policy.segmentation.base import Instance, Segmenter
 from policy.surface import instance_ids
 from sim.camera import View
-from sim.cloud import view_cloud
 from sim.errors import ConfigError
 from sim.suction.cup import CupSpec
 
 log = logging.getLogger(__name__)
-
-
-#: words that carry no meaning in a prompt ("the red mug" is "red mug")
-STOP_WORDS = frozenset({"the", "a", "an", "some", "any", "this", "that", "these", "those"})
-#: words that mean "every object" ("all objects", "everything"; "all mugs" is "mugs")
-ALL_WORDS = frozenset(
-    {"all", "every", "everything", "anything", "object", "objects", "thing", "things", "items"}
-)
-
-
-def _stem(word: str) -> str:
-    """The singular of an English plural, conservatively: "mugs" -> "mug", "boxes" ->
-    "box", "glasses" -> "glass"; never shorter than 3 letters, so "s", "is", "gas" stay."""
-    if len(word) >= 5 and word.endswith("es") and word[:-2].endswith(("s", "x", "z", "ch", "sh")):
-        return word[:-2]
-    if len(word) >= 4 and word.endswith("s") and not word.endswith("ss"):
-        return word[:-1]
-    return word
-
-
-def _words(text: str) -> list[str]:
-    """Lower-case words of ``text``: split on anything but letters, digits and hyphens (a
-    hyphenated word also gives its parts: "l-bracket" -> "l-bracket", "bracket")."""
-    out = []
-    for w in re.split(r"[^\w\-]+|_", text.lower()):
-        w = w.strip("-")
-        if not w:
-            continue
-        out.append(w)
-        if "-" in w:
-            out += [part for part in w.split("-") if len(part) >= 2]
-    return out
-
-
-@dataclass(frozen=True)
-class PromptQuery:
-    """A parsed prompt: every object, or the objects whose name, colour and category hold
-    all of ``words`` (singular)."""
-
-    text: str
-    everything: bool
-    words: tuple[str, ...] = ()
-
-
-def parse_prompt(prompt: str) -> PromptQuery:
-    """Parse a pick prompt; :class:`ConfigError` for one that names nothing: empty,
-    blank, only filler words ("the"), or a word of one letter (which would match by
-    accident)."""
-    words = _words(prompt)
-    if not words:
-        raise ConfigError(
-            f"--prompt {prompt!r} is empty: say what to pick, e.g. --prompt 'red mug' "
-            "or --prompt 'all objects'"
-        )
-    content = [w for w in words if w not in STOP_WORDS and w not in ALL_WORDS]
-    if not content:
-        if any(w in ALL_WORDS for w in words):
-            return PromptQuery(prompt, everything=True)
-        raise ConfigError(
-            f"--prompt {prompt!r} names no object (only {', '.join(words)}): say what to "
-            "pick, e.g. --prompt 'red mug' or --prompt 'all objects'"
-        )
-    short = [w for w in content if len(w) < 2]
-    if short:
-        raise ConfigError(
-            f"--prompt {prompt!r}: {short[0]!r} is too short to name an object; use whole "
-            "words (a name, colour or category)"
-        )
-    return PromptQuery(prompt, everything=False, words=tuple(_stem(w) for w in content))
-
-
-class TwinSegmenter:
-    """Instance masks from the twin's renderer; prompt matching on whole words of the
-    objects' names, colours and categories, plurals folded ("mugs" is "mug"); "all
-    objects" / "everything" match everything (see :func:`parse_prompt`)."""
-
-    name = "twin"
-
-    def __init__(self, catalogue: dict[int, dict]):
-        self.catalogue = catalogue  #: id -> {name, color, category}
-
-    def matches(self, prompt: str) -> set[int]:
-        """Ids of the objects the prompt names (may be empty); ConfigError for a prompt
-        that names nothing (:func:`parse_prompt`)."""
-        q = parse_prompt(prompt)
-        if q.everything:
-            return set(self.catalogue)
-        out = set()
-        for oid, o in self.catalogue.items():
-            text = f"{o['name']} {o['color']} {o['category']}"
-            have = {_stem(w) for w in _words(text)}
-            if all(w in have for w in q.words):
-                out.add(oid)
-        return out
-
-    def segment(self, obs: RobotObservation) -> np.ndarray:
-        if obs.seg is None:
-            raise ValueError("the twin segmenter needs the renderer's masks (obs.seg)")
-        return obs.seg
 
 
 @dataclass(frozen=True)
@@ -199,59 +106,89 @@ def self_filter(obs: RobotObservation, planner: Planner, margin: float = 0.02) -
 
 
 def to_policy_observation(
-    obs: RobotObservation, seg: np.ndarray, crop: np.ndarray, planner: Planner | None = None
+    obs: RobotObservation,
+    seg: np.ndarray,
+    crop: np.ndarray,
+    planner: Planner | None = None,
+    depth: np.ndarray | None = None,
 ):
     """The policy's view of an observation: normals from the depth image, the robot's own
-    arm filtered out, cropped to the workspace."""
+    arm filtered out (with ``planner``'s spheres, unless ``depth`` is already filtered),
+    cropped to the workspace; ``seg``: the segmenter's instance ids."""
     from policy.observation import SensorModel, observation_from_view
 
-    depth = obs.depth if planner is None else self_filter(obs, planner)
+    if depth is None:
+        depth = obs.depth if planner is None else self_filter(obs, planner)
     normals = normals_from_depth(depth, obs.K, obs.cam_to_world)
     view = View(obs.rgb, depth, seg, normals, obs.K, obs.cam_to_world)
     return observation_from_view(view, crop=crop, sensor=SensorModel(obs.depth_model))
+
+
+class NoMatchError(ConfigError):
+    """The prompt names nothing the camera sees (and the run does not search)."""
+
+
+@dataclass
+class LoopMemory:
+    """What the loop remembers across frames, as world points (instance ids change)."""
+
+    #: (world spot of a failed grasp, the object credited with it) per failure
+    failures: list[tuple[np.ndarray, int]] = field(default_factory=list)
+    picked_targets: int = 0  #: successful picks of an object the prompt names
+    on_target: bool = True  #: the last attempt was on an object the prompt names (not search)
+    seen: list[str] = field(default_factory=list)  #: labels of the last frame's instances
+
+    def failures_in(self, points: np.ndarray, instance: np.ndarray, radius: float = 0.02):
+        """The failures as (this frame's instance id, spot): the instance whose observed
+        point is nearest the spot, within ``radius`` m (-1 if none is)."""
+        if not self.failures or len(points) == 0:
+            return [(-1, p) for p, _ in self.failures]
+        from scipy.spatial import cKDTree
+
+        tree = cKDTree(points)
+        out = []
+        for spot, _ in self.failures:
+            d, i = tree.query(spot)
+            out.append((int(instance[i]) if d <= radius else -1, spot))
+        return out
 
 
 def pick_all(
     robot,
     cup: CupSpec,
     cfg: PickConfig = PickConfig(),
-    segmenter=None,
+    segmenter: Segmenter | None = None,
     on_attempt: Callable[[AttemptRecord], None] | None = None,
 ) -> RunResult:
-    """Repeat attempts until no target is visible or the attempts run out."""
+    """Repeat attempts until no target is visible or the attempts run out.
+
+    ``segmenter`` defaults to ``geometric``. :class:`NoMatchError` when the first frame
+    holds nothing the prompt names and ``cfg.search`` is off."""
+    from policy.segmentation import SegmenterConfig, get_segmenter
+    from policy.segmentation.prompt import parse_prompt
+
     t_run = time.perf_counter()
-    segmenter = segmenter or TwinSegmenter(
-        {
-            oid: dict(name=o.name, color=o.color, category=o.category)
-            for oid, o in robot.objects.items()
-        }
-    )
-    targets = segmenter.matches(cfg.prompt)
-    if not targets:
-        raise ConfigError(no_match_message(cfg.prompt, segmenter))
+    parse_prompt(cfg.prompt)  # a prompt that names nothing is refused before any motion
+    segmenter = segmenter or get_segmenter(SegmenterConfig("geometric"))
     policy = get_policy(cfg.policy)
     planner = Planner(robot.kinematics, robot.limits, cfg.plan)
     crop = workspace_crop(robot)
     total = len(robot.objects)
     max_attempts = 2 * total + 3 if cfg.max_attempts is None else cfg.max_attempts
     attempts: list[AttemptRecord] = []
-    picked: set[int] = set()
+    memory = LoopMemory()
     cleared = False
     stopped_reason = ""
-    failures: list[tuple[int, np.ndarray]] = []
     given_up: set[int] = set()
     while len(attempts) < max_attempts:
-        if cfg.search and targets <= picked:  # every target picked: the search is over
-            cleared = True
-            break
-        live = targets - given_up
-        if not live:
-            stopped_reason = f"gave up on {len(given_up)} object(s) after failed attempts"
-            break
-        rec = attempt(
-            robot, cup, cfg, policy, planner, segmenter, live, crop, len(attempts), failures
-        )
-        if rec is None:  # nothing left to pick
+        rec = attempt(robot, cup, cfg, policy, planner, segmenter, crop, len(attempts), memory)
+        if rec is None:  # nothing (left) to pick
+            if not attempts and not memory.picked_targets and not cfg.search:
+                seen = ", ".join(memory.seen[:12]) or "no object at all"
+                raise NoMatchError(
+                    f"--prompt {cfg.prompt!r}: nothing the camera sees matches (it sees: "
+                    f"{seen}); name one of them, or use 'deploy pick' to search"
+                )
             cleared = True
             if given_up:
                 stopped_reason = f"gave up on {len(given_up)} object(s) after failed attempts"
@@ -262,10 +199,10 @@ def pick_all(
             break
         attempts.append(rec)
         if rec.success:
-            picked.add(rec.object_id)
+            memory.picked_targets += int(memory.on_target)
         elif rec.chosen >= 0:  # remember where it failed: the next attempts try elsewhere
-            failures.append((rec.object_id, rec.candidate_positions[rec.chosen].copy()))
-            n_failed = sum(1 for oid, _ in failures if oid == rec.object_id)
+            memory.failures.append((rec.candidate_positions[rec.chosen].copy(), rec.object_id))
+            n_failed = sum(1 for _, oid in memory.failures if oid == rec.object_id)
             if cfg.give_up_after is not None and n_failed >= cfg.give_up_after:
                 log.info("giving up on object %d after %d failed attempts", rec.object_id, n_failed)
                 given_up.add(rec.object_id)
@@ -273,6 +210,7 @@ def pick_all(
             on_attempt(rec)
     else:
         stopped_reason = f"attempt budget of {max_attempts} used up"
+    targets = _true_targets(robot, cfg.prompt)
     remaining = [o for o in robot.on_table() if o in targets] if hasattr(robot, "on_table") else []
     if hasattr(robot, "on_table"):
         cleared = not remaining
@@ -288,11 +226,69 @@ def pick_all(
     )
 
 
-def no_match_message(prompt: str, segmenter) -> str:
-    """Why a prompt that names no object in the scene is refused, with what is there."""
-    names = sorted({str(o.get("name", "")) for o in getattr(segmenter, "catalogue", {}).values()})
-    there = f" (the scene holds: {', '.join(names)})" if names else ""
-    return f"--prompt {prompt!r}: nothing in the scene matches{there}; name one of them"
+def first_look(robot, segmenter: Segmenter, prompt: str, search: bool) -> list[Instance]:
+    """Observe once before a run starts (and before its log is opened): the instances the
+    prompt names; :class:`NoMatchError` when there are none and the run would not search."""
+    planner = Planner(robot.kinematics, robot.limits, PlanConfig())
+    obs = robot.observe()
+    depth = workspace_depth(self_filter(obs, planner), obs, workspace_crop(robot))
+    found = segmenter.segment(obs.rgb, depth, obs.K, prompt)
+    if not found and not search:
+        seen = [i.label for i in segmenter.segment(obs.rgb, depth, obs.K, "all objects")]
+        raise NoMatchError(
+            f"--prompt {prompt!r}: nothing the camera sees matches (it sees: "
+            f"{', '.join(seen[:12]) or 'no object at all'}); name one of them, or use "
+            "'deploy pick' to search"
+        )
+    return found
+
+
+def _true_targets(robot, prompt: str) -> set[int]:
+    """The twin's objects the prompt names (its catalogue; for reports, never for picking)."""
+    from policy.segmentation.prompt import match_catalogue, parse_prompt
+
+    return match_catalogue(parse_prompt(prompt), catalogue(robot))
+
+
+def catalogue(robot) -> dict[int, dict]:
+    """The twin's objects as a segmentation catalogue: id -> {name, color, category}."""
+    return {
+        oid: dict(name=o.name, color=o.color, category=o.category)
+        for oid, o in getattr(robot, "objects", {}).items()
+    }
+
+
+def workspace_depth(depth: np.ndarray, obs: RobotObservation, crop: np.ndarray) -> np.ndarray:
+    """The depth a segmenter gets: nothing outside the workspace box (0 = ignore); the
+    caller has removed the robot's own arm (:func:`self_filter`)."""
+    from sim.cloud import backproject
+
+    pts, _ = backproject(depth, obs.K, obs.cam_to_world)
+    inside = np.all((pts >= crop[0]) & (pts <= crop[1]), axis=1).reshape(depth.shape)
+    return np.where(inside, depth, 0.0).astype(np.float32)
+
+
+def instance_labels(instances: list[Instance], shape) -> np.ndarray:
+    """int32 (H, W) ids of ``instances``: an instance's ``object_id`` attribute where the
+    segmenter knows it (``sim``), else its rank + 1; the better instance keeps a pixel."""
+    out = np.zeros(shape, np.int32)
+    for i in reversed(range(len(instances))):
+        inst = instances[i]
+        out[inst.mask] = int(inst.attributes.get("object_id", i + 1))
+    return out
+
+
+def credited_object(truth: np.ndarray | None, labels: np.ndarray, iid: int) -> int:
+    """The true object under instance ``iid`` (the renderer's most frequent id inside its
+    mask; twin only), else ``iid`` itself."""
+    if truth is None:
+        return iid
+    under = truth[labels == iid]
+    under = under[under > 0]
+    if len(under) == 0:
+        return -1
+    ids, counts = np.unique(under, return_counts=True)
+    return int(ids[np.argmax(counts)])
 
 
 def _empty_traj(names) -> JointTrajectory:
@@ -375,9 +371,10 @@ def order_for_picking(
 
 
 def attempt(
-    robot, cup, cfg, policy, planner, segmenter, targets, crop, index, failures=()
+    robot, cup, cfg, policy, planner, segmenter, crop, index, memory: LoopMemory | None = None
 ) -> AttemptRecord | None:
     """One attempt; None when no target instance is visible any more."""
+    memory = memory if memory is not None else LoopMemory()
     timings: dict[str, float] = {}
     t = time.perf_counter()
     stamp = int(time.time() * 1e9)
@@ -385,37 +382,36 @@ def attempt(
     tf = robot.tf() if hasattr(robot, "tf") else {}
     timings["observe"] = time.perf_counter() - t
     t = time.perf_counter()
-    seg = segmenter.segment(obs)
-    c = view_cloud(
-        View(
-            obs.rgb,
-            obs.depth,
-            seg,
-            np.zeros((*obs.depth.shape, 3), np.float32),
-            obs.K,
-            obs.cam_to_world,
-        ),
-        crop=crop,
-    )
-    visible = {
-        int(i)
-        for i, n in zip(*np.unique(c.seg, return_counts=True), strict=True)
-        if i > 0 and n >= cfg.min_points
-    }
-    want = visible & targets
+    arm_free = self_filter(obs, planner)
+    depth = workspace_depth(arm_free, obs, crop)
+    instances = segmenter.segment(obs.rgb, depth, obs.K, cfg.prompt)
+    memory.on_target = True
+    if not instances and cfg.search and not memory.picked_targets:
+        # the paper's search: uncover a hidden target by clearing what hides it
+        instances = segmenter.segment(obs.rgb, depth, obs.K, "all objects")
+        memory.on_target = False
+    memory.seen = [i.label for i in instances]
+    if not instances:
+        memory.seen = [i.label for i in segmenter.segment(obs.rgb, depth, obs.K, "all objects")]
+    labels = instance_labels(instances, depth.shape)
     timings["segment"] = time.perf_counter() - t
-    if not want:
-        if cfg.search and visible:
-            want = visible  # uncover the target by clearing what hides it
-        else:
-            return None
     t = time.perf_counter()
-    try:
-        pobs = to_policy_observation(obs, seg, crop, planner)
+    try:  # the policy sees the segmenter's instances, never the renderer's masks
+        pobs = to_policy_observation(obs, labels, crop, depth=arm_free)
     except ObservationError as e:
         log.warning("observation unusable: %s", e)
         return None
     inst = instance_ids(pobs)
+    ids, counts = np.unique(inst[inst > 0], return_counts=True)
+    visible = {int(i) for i, n in zip(ids, counts, strict=True) if n >= cfg.min_points}
+    # failures, mapped onto this frame's instances by where they happened
+    failures = memory.failures_in(pobs.points, inst)
+    n_fail: dict[int, int] = {}
+    for iid, _ in failures:
+        n_fail[iid] = n_fail.get(iid, 0) + 1
+    want = {i for i in visible if cfg.give_up_after is None or n_fail.get(i, 0) < cfg.give_up_after}
+    if not want:
+        return None
     load = loads(pobs.points, inst)
     held = {int(o): pobs.points[inst == o] for o in want}
     q_now = robot.joint_positions()
@@ -436,7 +432,7 @@ def attempt(
         grasps, scores = order_for_picking(
             pred.grasps.subset(sel),
             pred.scores[sel],
-            list(failures),
+            failures,
             load,
             cfg.load_points,
             radius=cup.radius,
@@ -469,6 +465,8 @@ def attempt(
         candidate_objects=grasps.object_id,
         tf=tf,
         policy=cfg.policy,
+        instances=labels,
+        segmenter=segmenter.name,
     )
     if len(grasps) == 0:
         return _not_moved("no grasp", timings, base)
@@ -477,7 +475,7 @@ def attempt(
     timings["plan_chosen"] = plan.seconds
     for name, seg in plan.segments.items():  # planned segment durations (replay splits by them)
         timings[f"seg_{name}"] = seg.duration
-    oid = int(grasps.object_id[chosen])
+    oid = credited_object(obs.seg, labels, int(grasps.object_id[chosen]))
     if hasattr(robot, "video_marker"):
         robot.video_marker = (grasps.position[chosen], grasps.rotation[chosen][:, 0])
     t_start = float(getattr(robot, "sim_time", 0.0))

@@ -94,32 +94,41 @@ def replay_log(path, execute: bool = False, top: int = 5) -> dict:
 
         tcfg["camera"] = CameraIntrinsics(**tcfg["camera"])
         twin = SimFetch(TwinConfig(**tcfg), cup)
-    from deploy.pick import PickConfig, loads, order_for_picking, to_policy_observation
+    from deploy.pick import (
+        LoopMemory,
+        PickConfig,
+        loads,
+        order_for_picking,
+        to_policy_observation,
+    )
     from policy.surface import instance_ids
 
     pick_cfg = PickConfig()
     pick_meta = meta.get("pick", {})
     load_points = int(pick_meta.get("load_points", 10))
     rows = []
-    failures: list[tuple[int, np.ndarray]] = []  # as the loop knew them before each attempt
+    memory = LoopMemory()  # the failures as the loop knew them before each attempt
     for rec in tf.attempts:
         row = dict(index=rec.index, logged_success=rec.success, logged_reason=rec.reason)
         obs = rec.observation
         # the policy estimates the surface with the logged camera's noise figures
         obs.depth_model = meta.get("sensing", {}).get("depth_model", "ideal")
-        if obs.seg is None:
+        # the masks the loop used: the segmenter's (logs before it: the renderer's)
+        masks = rec.instances if rec.instances is not None else obs.seg
+        if masks is None:
             row["ranking"] = "not checked (no masks logged)"
         else:
-            pobs = to_policy_observation(obs, obs.seg, crop, planner)
+            pobs = to_policy_observation(obs, masks, crop, planner)
             layer = pick_cfg.fallback_layer if rec.timings.get("layer") == 1 else pick_cfg.layer
             pred = predict(pobs, policy, cup, layer)
             keep = np.isin(pred.grasps.object_id, np.unique(rec.candidate_objects))
             # the loop's order: failed spots dropped, failed and loaded objects last
+            inst = instance_ids(pobs)
             grasps, _ = order_for_picking(
                 pred.grasps.subset(keep),
                 pred.scores[keep],
-                failures,
-                loads(pobs.points, instance_ids(pobs)),
+                memory.failures_in(pobs.points, inst),
+                loads(pobs.points, inst),
                 load_points,
                 radius=cup.radius,
             )
@@ -132,7 +141,7 @@ def replay_log(path, execute: bool = False, top: int = 5) -> dict:
             )
             row["compared"] = int(min(top, max(len(grasps), len(rec.candidate_positions))))
         if not rec.success and rec.chosen >= 0:
-            failures.append((rec.object_id, rec.candidate_positions[rec.chosen].copy()))
+            memory.failures.append((rec.candidate_positions[rec.chosen].copy(), rec.object_id))
         if twin is not None and rec.planned is not None:
             row["replayed_success"] = _re_execute(twin, rec)
         rows.append(row)

@@ -266,20 +266,26 @@ def from_depth_image(msg: Any) -> np.ndarray:
 
 
 def to_label_image(seg: np.ndarray, stamp_ns: int, frame_id: str) -> Any:
-    """sensor_msgs/Image ``32SC1`` of an int32 (H,W) instance-id map."""
+    """sensor_msgs/Image ``mono16`` of an integer (H,W) id map (0..65535, exact): an
+    encoding Foxglove displays, unlike 32SC1."""
     s = np.asarray(seg)
     if s.ndim != 2 or not np.issubdtype(s.dtype, np.integer):
         raise ValueError(f"label image must be an integer (H,W) array, got {s.dtype} {s.shape}")
-    return _image(s.astype("<i4"), "32SC1", stamp_ns, frame_id)
+    if s.size and (s.min() < 0 or s.max() > 65535):
+        raise ValueError(f"label ids must be in 0..65535 for mono16, got {s.min()}..{s.max()}")
+    return _image(s.astype("<u2"), "mono16", stamp_ns, frame_id)
 
 
 def from_label_image(msg: Any) -> np.ndarray:
-    """int32 (H,W) from a ``32SC1`` sensor_msgs/Image."""
+    """int32 (H,W) from a ``mono16`` (or, in older logs, ``32SC1``) sensor_msgs/Image."""
     _check_type(msg, "sensor_msgs/msg/Image")
-    if msg.encoding != "32SC1":
-        raise ValueError(f"label image encoding {msg.encoding!r} is not supported: use 32SC1")
-    dtype = np.dtype(">i4" if msg.is_bigendian else "<i4")
-    rows = np.ascontiguousarray(_image_rows(msg, 4))
+    if msg.encoding == "mono16":
+        dtype = np.dtype(">u2" if msg.is_bigendian else "<u2")
+    elif msg.encoding == "32SC1":
+        dtype = np.dtype(">i4" if msg.is_bigendian else "<i4")
+    else:
+        raise ValueError(f"label image encoding {msg.encoding!r} is not supported: use mono16")
+    rows = np.ascontiguousarray(_image_rows(msg, dtype.itemsize))
     return rows.view(dtype).reshape(int(msg.height), int(msg.width)).astype(np.int32)
 
 

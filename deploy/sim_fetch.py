@@ -179,6 +179,7 @@ class SimFetch:
             for o in clutter.objects
         }
         self.removed = clutter.removed
+        self.last_truth: np.ndarray | None = None  #: renderer masks of the last observe()
         self.bin_spec = asdict(clutter.config.bin) if cfg.bin else None
         self._load_robot()
         self.kinematics = FetchKinematics(self.model, self.base_pose, self.limits.bounds)
@@ -431,7 +432,7 @@ class SimFetch:
                 completed, reason = False, "stopped"
                 break
             self._target[self._arm_idx] = q_all[k]
-            for j, qk, vk in zip(arm, q_all[k].tolist(), v_all[k].tolist()):
+            for j, qk, vk in zip(arm, q_all[k].tolist(), v_all[k].tolist(), strict=True):
                 j.set_drive_target(qk)
                 j.set_drive_velocity_target(vk)
             self._step()
@@ -566,6 +567,7 @@ class SimFetch:
             rgb = apply_rgb_model(view.rgb, rng)
             encoding = "16UC1"  # OpenNI's whole millimetres
         self._frames += 1
+        self.last_truth = view.seg  # the renderer's masks of this frame (the sim segmenter)
         pose, intr = self.believed_camera()
         return RobotObservation(
             rgb,

@@ -11,7 +11,11 @@ Topics of one attempt (stamps in ns; frames as in ``deploy.types``)::
 
     /head_camera/rgb/image_raw     sensor_msgs/msg/Image            rgb8
     /head_camera/depth/image_raw   sensor_msgs/msg/Image            32FC1, metres
-    /head_camera/seg/image_raw     sensor_msgs/msg/Image            32SC1 (twin only)
+    /head_camera/seg/image_raw     sensor_msgs/msg/Image            mono16 object ids: the
+                                                                    renderer's truth (twin only)
+    /head_camera/instances/image_raw  sensor_msgs/msg/Image         mono16 instance ids: the
+                                                                    segmenter's, what the
+                                                                    policy saw
     /head_camera/rgb/camera_info   sensor_msgs/msg/CameraInfo
     /joint_states                  sensor_msgs/msg/JointState
     /cloud                         sensor_msgs/msg/PointCloud2      frame "world"
@@ -57,6 +61,7 @@ MCAP_MAGIC = b"\x89MCAP0\r\n"
 TOPIC_RGB = "/head_camera/rgb/image_raw"
 TOPIC_DEPTH = "/head_camera/depth/image_raw"
 TOPIC_SEG = "/head_camera/seg/image_raw"
+TOPIC_INSTANCES = "/head_camera/instances/image_raw"
 TOPIC_INFO = "/head_camera/rgb/camera_info"
 TOPIC_JOINTS = "/joint_states"
 TOPIC_CLOUD = "/cloud"
@@ -73,6 +78,7 @@ TOPIC_TYPES: dict[str, str] = {
     TOPIC_RGB: "sensor_msgs/msg/Image",
     TOPIC_DEPTH: "sensor_msgs/msg/Image",
     TOPIC_SEG: "sensor_msgs/msg/Image",
+    TOPIC_INSTANCES: "sensor_msgs/msg/Image",
     TOPIC_INFO: "sensor_msgs/msg/CameraInfo",
     TOPIC_JOINTS: "sensor_msgs/msg/JointState",
     TOPIC_CLOUD: "sensor_msgs/msg/PointCloud2",
@@ -171,6 +177,8 @@ def attempt_messages(rec: AttemptRecord) -> list[tuple[str, Any, int]]:
     ]
     if obs.seg is not None:
         msgs.append((TOPIC_SEG, rm.to_label_image(obs.seg, t_obs, obs.frame_id), t_obs))
+    if rec.instances is not None:
+        msgs.append((TOPIC_INSTANCES, rm.to_label_image(rec.instances, t_obs, obs.frame_id), t_obs))
     msgs += [
         (TOPIC_INFO, rm.to_camera_info(obs.K, w, h, t_obs, obs.frame_id), t_obs),
         (TOPIC_JOINTS, rm.to_joint_state(obs.joint_names, obs.joint_positions, t_obs), t_obs),
@@ -224,6 +232,7 @@ def attempt_messages(rec: AttemptRecord) -> list[tuple[str, Any, int]]:
         "level": str(rec.level),
         "scene": str(rec.scene),
         "policy": str(rec.policy),
+        "segmenter": str(rec.segmenter),
         "timings": {str(k): float(v) for k, v in rec.timings.items()},
         "chosen": int(rec.chosen),
         "candidate_objects": [int(i) for i in np.asarray(rec.candidate_objects).reshape(-1)],
@@ -450,6 +459,7 @@ def _rebuild(msgs: dict[str, list[Any]], out: dict[str, Any]) -> AttemptRecord:
     K, _, _ = rm.from_camera_info(one(TOPIC_INFO))
     js = rm.from_joint_state(one(TOPIC_JOINTS))
     seg_msg = one(TOPIC_SEG, required=False)
+    inst_msg = one(TOPIC_INSTANCES, required=False)
     obs = RobotObservation(
         rgb=rm.from_rgb_image(rgb_msg),
         depth=rm.from_depth_image(depth_msg := one(TOPIC_DEPTH)),
@@ -508,6 +518,8 @@ def _rebuild(msgs: dict[str, list[Any]], out: dict[str, Any]) -> AttemptRecord:
         scene=str(out.get("scene", "")),
         policy=str(out.get("policy", "")),
         timings={str(k): float(v) for k, v in out.get("timings", {}).items()},
+        instances=None if inst_msg is None else rm.from_label_image(inst_msg),
+        segmenter=str(out.get("segmenter", "")),
     )
 
 

@@ -129,3 +129,7 @@ class AttemptRecord:
     scene: str = ""  #: scene name / seed
     policy: str = ""
     timings: dict[str, float] = field(default_factory=dict)  #: s per stage
+    #: int32 (H,W) the segmenter's instance ids (0: none), what the policy saw; the
+    #: candidates' ``candidate_objects`` are these ids
+    instances: np.ndarray | None = None
+    segmenter: str = ""  #: the segmenter's name (policy.segmentation)

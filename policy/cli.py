@@ -59,6 +59,12 @@ def predict_cmd(
     voxel: float = typer.Option(
         0.002, callback=_voxel, help="Voxel (m) a view or cloud file is thinned to, (0, 0.01]."
     ),
+    segmenter: str = typer.Option(
+        "geometric",
+        help="Masks of a scene's saved view: geometric | groundingdino-sam | sim (the "
+        "renderer's). Cloud files keep their own seg / instance; the fused cloud its labels.",
+    ),
+    weights: str = typer.Option(None, help="groundingdino-sam weights folder (DINO,SAM)."),
     out: Path = typer.Option(
         None,
         help="Picture of the top grasps: a .png (.pdf, .svg, .jpg) file, or a folder to write "
@@ -86,7 +92,14 @@ def predict_cmd(
         if out is not None:
             stem = cloud.name if cloud.is_dir() else cloud.stem
             picture = picture_path(out, f"{stem}{'_fused' if fused else ''}_{policy}")
-        obs = load_observation(cloud, view=None if fused else view, voxel=voxel)
+        masks = None
+        if cloud.is_dir() and not fused:
+            from policy.segmentation import SegmenterConfig
+            from policy.segmentation.io import scene_segmenter
+
+            run = scene_segmenter(SegmenterConfig(segmenter, weights=weights))
+            masks = lambda v, rec: run(v, rec)[1]  # noqa: E731
+        obs = load_observation(cloud, view=None if fused else view, voxel=voxel, masks=masks)
         pred = predict(obs, pol, cup_spec, layer)
         res = pred.to_json(top)
         res["dropped_nonfinite"] = obs.dropped_nonfinite
@@ -117,6 +130,84 @@ def predict_cmd(
             typer.echo(f"picture: {res['picture']}")
     if res["no_grasps_reason"] is not None:
         typer.secho(f"no grasps: {res['no_grasps_reason']}", fg="yellow", err=True)
+        raise typer.Exit(1)
+
+
+@app.command(name="segment")
+def segment_cmd(
+    prompt: str = typer.Option(..., help="What to find: 'all objects', 'the red box', ..."),
+    rgb: Path = typer.Option(None, help="Colour image (PNG / JPG)."),
+    depth: Path = typer.Option(None, help="Depth: 16-bit PNG in mm, or .npy (m or uint16 mm)."),
+    intrinsics: Path = typer.Option(None, help="JSON: fx, fy, cx, cy | K | CameraInfo k."),
+    scene: Path = typer.Option(None, help="A scene directory instead of --rgb/--depth."),
+    view: int = typer.Option(0, min=0, help="Saved view of --scene."),
+    segmenter: str = typer.Option(
+        "geometric", help="geometric | groundingdino-sam | sim (scene directories only)."
+    ),
+    weights: str = typer.Option(None, help="groundingdino-sam weights folder (or DINO,SAM)."),
+    out: Path = typer.Option(..., help="Folder for mask PNGs, overlay.png, instances.json."),
+    as_json: bool = typer.Option(False, "--json", help="Print one JSON object on stdout."),
+) -> None:
+    """Instance masks of the objects a text prompt names, from one RGB-D frame.
+
+    Exit status 0 with instances, 1 when nothing matches (the files are still written), 2
+    for bad input (nothing written)."""
+    import time
+
+    _setup_logging()
+    from policy.segmentation import SegmenterConfig, check_frame, get_segmenter, label_image
+    from policy.segmentation import io as sio
+    from policy.segmentation.prompt import parse_prompt
+    from sim.files import check_output_dir
+
+    try:
+        parse_prompt(prompt)
+        cfg = SegmenterConfig(segmenter, weights=weights)
+        check_output_dir(out, "--out")
+        if scene is not None:
+            if rgb or depth or intrinsics:
+                raise ConfigError("give either --scene or --rgb/--depth/--intrinsics, not both")
+            from sim.scene_dir import read_scene
+
+            rec = read_scene(scene)
+            v = rec.view(view)
+            run = sio.scene_segmenter(cfg)
+            t = time.perf_counter()
+            instances, _ = run(v, rec, prompt)
+            frame_rgb = v.rgb
+        else:
+            if not (rgb and depth and intrinsics):
+                raise ConfigError("give --rgb, --depth and --intrinsics (or --scene)")
+            if cfg.name == "sim":
+                raise ConfigError("--segmenter sim reads renderer masks: only with --scene")
+            frame_rgb, d, K = (
+                sio.read_rgb(rgb),
+                sio.read_depth(depth),
+                sio.read_intrinsics(intrinsics),
+            )
+            check_frame(frame_rgb, d, K)
+            seg = get_segmenter(cfg)
+            t = time.perf_counter()
+            instances = seg.segment(frame_rgb, d, K, prompt)
+        seconds = time.perf_counter() - t
+        label_image(instances, frame_rgb.shape[:2])
+        doc = sio.write_outputs(
+            out,
+            frame_rgb,
+            instances,
+            dict(prompt=prompt, segmenter=cfg.name, seconds=round(seconds, 3)),
+        )
+    except SimError as e:
+        _fail(e)
+    if as_json:
+        print(json.dumps(doc, default=float))
+    else:
+        typer.echo(f"{cfg.name}: {len(instances)} instance(s) for {prompt!r} ({seconds:.2f} s)")
+        for r in doc["instances"]:
+            typer.echo(f"{r['index']:>3} {r['label']:<24} score {r['score']:.2f} {r['pixels']} px")
+        typer.echo(f"overlay: {out / 'overlay.png'}")
+    if not instances:
+        typer.secho(f"nothing matches {prompt!r}", fg="yellow", err=True)
         raise typer.Exit(1)
 
 

@@ -432,9 +432,12 @@ def reading(path: str | Path) -> Iterator[None]:
 
 
 def observation_from_scene(
-    path: str | Path, view: int | None = 0, voxel: float = 0.002
+    path: str | Path, view: int | None = 0, voxel: float = 0.002, masks=None
 ) -> Observation:
     """One saved view of a scene directory (``view`` index), or its fused cloud (None).
+
+    ``masks(view, scene_record) -> int32 (H, W)``: the instance ids the policy gets (a
+    segmenter, :mod:`policy.segmentation`); None: the renderer's (the dataset's labels).
 
     A view is observed as the scene's camera delivered it (scene.json ``sensing``; no
     record: exact depth), through :func:`observation_from_view`: its saved normals are not
@@ -464,6 +467,8 @@ def observation_from_scene(
         sensor = SensorModel.from_sensing(rec.meta.get("sensing"))
     with reading(paths[view]):
         v = rec.view(view)
+    if masks is not None:
+        v.seg = np.asarray(masks(v, rec), np.int32)
     with about(paths[view]):
         obs = observation_from_view(v, voxel=voxel, crop=crop, sensor=sensor)
     obs.meta.update(scene=str(path), view=view)
@@ -477,13 +482,15 @@ def _scene_crop(rec) -> np.ndarray | None:
     return np.array([[-half, -half, -0.01], [half, half, 1.0]])
 
 
-def load_observation(path: str | Path, view: int | None = 0, voxel: float = 0.002) -> Observation:
+def load_observation(
+    path: str | Path, view: int | None = 0, voxel: float = 0.002, masks=None
+) -> Observation:
     """A scene directory, a cloud ``.npz`` (``points`` (N,3) m; optional ``normals``,
     ``seg`` or ``instance``, ``rgb``, ``camera_position``) or a ``.ply`` / ``.pcd`` file;
     ``voxel`` m. Every error names the file."""
     p = Path(path)
     if p.is_dir():
-        return observation_from_scene(p, view, voxel)
+        return observation_from_scene(p, view, voxel, masks)
     if not p.is_file():
         raise ObservationError(f"{p}: no such file or scene directory")
     if p.suffix == ".npz":

@@ -18,11 +18,13 @@ from typer.testing import CliRunner
 from deploy import ros_msgs as rm
 from deploy import trial_log
 from deploy.cli import app
-from deploy.pick import PickConfig, TwinSegmenter, _stem, order_for_picking, parse_prompt, pick_all
+from deploy.pick import PickConfig, order_for_picking, pick_all
 from deploy.replay import replay_log, same_top
 from deploy.report import trial_report
 from deploy.trial_log import TOPIC_OUTCOME, TrialLogger, read_trials
 from deploy.types import AttemptRecord, RobotObservation
+from policy.segmentation.prompt import match_catalogue, parse_prompt
+from policy.segmentation.prompt import stem as _stem
 from sim.errors import ConfigError
 from sim.grasp import Grasps
 
@@ -134,7 +136,9 @@ REFUSED = [
     (["--prompt", "s"], "--prompt", _NoTwin),
     (["--video", "run.avi"], "--video", _NoTwin),
     (["--video", "LOG"], "--video", _NoTwin),
-    (["--prompt", "green unicorn"], "--prompt", _TinyTwin),  # nothing in the scene matches
+    # nothing in the scene matches (the sim segmenter knows it from the scene's catalogue;
+    # geometric from the first look, before the log opens: test_twin_pick)
+    (["--prompt", "green unicorn", "--segmenter", "sim"], "--prompt", _TinyTwin),
     (["NO-OVERWRITE"], "--log", _NoTwin),  # the log exists and --overwrite is not given
 ]
 
@@ -283,12 +287,11 @@ EVERY = set(CATALOGUE)
     ],
 )
 def test_prompt_matching(prompt, expected):
-    seg = TwinSegmenter(CATALOGUE)
     if expected is None:
         with pytest.raises(ConfigError, match="--prompt"):
-            seg.matches(prompt)
+            match_catalogue(parse_prompt(prompt), CATALOGUE)
     else:
-        assert seg.matches(prompt) == expected
+        assert match_catalogue(parse_prompt(prompt), CATALOGUE) == expected
 
 
 @pytest.mark.parametrize(

@@ -99,8 +99,15 @@ def test_depth_nan_becomes_zero():
 
 
 def test_label_image_round_trip(rng):
-    seg = rng.integers(-1, 40, (6, 7)).astype(np.int32)
-    assert np.array_equal(rm.from_label_image(cdr(rm.to_label_image(seg, 0, "cam"))), seg)
+    seg = rng.integers(0, 40, (6, 7)).astype(np.int32)
+    seg[0, 0] = 65535  # ids are exact over the whole mono16 range
+    msg = rm.to_label_image(seg, 0, "cam")
+    assert msg.encoding == "mono16"  # an encoding Foxglove displays
+    assert np.array_equal(rm.from_label_image(cdr(msg)), seg)
+    for bad in (-1, 65536):
+        seg[0, 0] = bad
+        with pytest.raises(ValueError, match="0..65535"):
+            rm.to_label_image(seg, 0, "cam")
 
 
 @pytest.mark.parametrize(

@@ -81,6 +81,8 @@ def make_record(i: int, full: bool = True) -> AttemptRecord:
         scene=f"scene_{i:04d}",
         policy="analytic",
         timings={"observe": 0.05, "plan": 0.25 + i},
+        instances=rng.integers(0, 7, (H, W)).astype(np.int32) if full else None,
+        segmenter="geometric" if full else "",
     )
 
 
@@ -110,6 +112,11 @@ def assert_records_equal(a: AttemptRecord, b: AttemptRecord) -> None:
         assert ob.seg is None
     else:
         assert np.array_equal(oa.seg, ob.seg)
+    assert a.segmenter == b.segmenter
+    if a.instances is None:
+        assert b.instances is None
+    else:
+        assert np.array_equal(a.instances, b.instances) and b.instances.dtype == np.int32
     assert np.array_equal(a.cloud_points, b.cloud_points) and b.cloud_points.dtype == np.float32
     if a.cloud_rgb is None:
         assert b.cloud_rgb is None

@@ -7,6 +7,7 @@ import json
 import threading
 
 import numpy as np
+import pytest
 import sapien
 from typer.testing import CliRunner
 
@@ -140,7 +141,15 @@ def test_pick_all_clears_a_small_scene_logs_mcap_and_reports(tmp_path):
     ):
         assert topic in tf.topics, topic
     assert tf.metadata["policy"] == "analytic" and tf.metadata["cup"]["radius"] == 0.015
+    # the masks came from the geometric segmenter (the default), logged as mono16 ids
+    assert tf.metadata["segmenter"]["name"] == "geometric" and out["segmenter"] == "geometric"
+    assert "/head_camera/instances/image_raw" in tf.topics
     a = tf.attempts[0]
+    assert a.segmenter == "geometric" and a.instances.shape == a.observation.depth.shape
+    assert set(np.unique(a.candidate_objects)) <= set(np.unique(a.instances)) - {0}
+    # each success is credited to a true object, each object once: nothing picked twice
+    picked = [x.object_id for x in tf.attempts if x.success]
+    assert len(set(picked)) == len(picked) and min(picked) >= 1
     assert a.planned is not None and a.executed is not None and len(a.executed) > 10
     # the executed trajectory follows the plan: same end state within a few mrad
     assert np.abs(a.executed.positions[-1] - a.planned.positions[-1]).max() < 0.05
@@ -242,21 +251,25 @@ def test_video_of_the_twin(twin, tmp_path):
     assert ok and frame.shape == (120, 160, 3) and frame.std() > 5
 
 
-def test_prompt_matching_on_names_colours_categories():
-    from deploy.pick import TwinSegmenter
+def test_the_sim_segmenter_matches_the_catalogue_and_reads_renderer_masks():
+    from policy.segmentation import SegmenterConfig, get_segmenter
 
-    seg = TwinSegmenter(
-        {
-            1: dict(name="red mug", color="red", category="mug"),
-            2: dict(name="blue mug", color="blue", category="mug"),
-            3: dict(name="red bottle", color="red", category="bottle"),
-        }
-    )
-    assert seg.matches("all objects") == {1, 2, 3}
-    assert seg.matches("the red mug") == {1}
-    assert seg.matches("mugs") == {1, 2}
-    assert seg.matches("red") == {1, 3}
-    assert seg.matches("green cone") == set()
+    cat = {
+        1: dict(name="red mug", color="red", category="mug"),
+        2: dict(name="blue mug", color="blue", category="mug"),
+        3: dict(name="red bottle", color="red", category="bottle"),
+    }
+    truth = np.zeros((40, 60), np.int32)
+    truth[5:20, 5:20], truth[5:20, 30:45], truth[25:38, 10:50] = 1, 2, 3
+    seg = get_segmenter(SegmenterConfig("sim", min_pixels=10), truth=lambda: truth, catalogue=cat)
+    rgb, depth, K = np.zeros((40, 60, 3), np.uint8), np.full((40, 60), 0.8, np.float32), np.eye(3)
+    got = {i.attributes["object_id"] for i in seg.segment(rgb, depth, K, "all objects")}
+    assert got == {1, 2, 3}
+    inst = seg.segment(rgb, depth, K, "the red mug")
+    assert [i.attributes["object_id"] for i in inst] == [1]
+    assert np.array_equal(inst[0].mask, truth == 1)
+    assert {i.attributes["object_id"] for i in seg.segment(rgb, depth, K, "red")} == {1, 3}
+    assert seg.segment(rgb, depth, K, "green cone") == []
 
 
 def test_carried_object_is_raised_clear_of_the_table(twin):
@@ -280,3 +293,21 @@ def test_carried_object_is_raised_clear_of_the_table(twin):
     fail = no_raise.plan_pick(*args, drop, held)
     assert isinstance(fail, PlanFailure) and "carried object would hit the table" in fail.reason
     assert isinstance(no_raise.plan_pick(*args, drop, None), PickPlan)  # nothing held: fine
+
+
+def test_a_prompt_naming_nothing_seen_is_refused_at_the_first_look(twin):
+    from deploy.pick import NoMatchError, first_look
+    from policy.segmentation import SegmenterConfig, get_segmenter
+    from sim.objects.procedural import COLOURS
+
+    seg = get_segmenter(SegmenterConfig("geometric"))
+    present = np.array([COLOURS[o.color][:3] for o in twin.objects.values()])
+    # the palette colour farthest from every object's colour
+    absent = max(
+        (c for c in COLOURS if c not in ("white", "grey", "black")),
+        key=lambda c: np.linalg.norm(present - np.array(COLOURS[c][:3]), axis=1).min(),
+    )
+    with pytest.raises(NoMatchError, match="nothing the camera sees matches"):
+        first_look(twin, seg, f"the {absent} thing", search=False)
+    assert first_look(twin, seg, f"the {absent} thing", search=True) == []
+    assert len(first_look(twin, seg, "all objects", search=False)) == len(twin.on_table())

@@ -1,0 +1,286 @@
+"""``geometric``: instance masks from RGB-D alone, with no weights and no ground truth.
+
+What a real robot can run out of the box, and what the stack defaults to:
+
+1. **Support surfaces out.** Large planes (the table, a bin's floor and walls, the floor
+   beyond) are found by RANSAC (open3d ``segment_plane``) on a voxelised cloud, one after
+   the other, and their inliers removed. A plane counts as support when it is large: its
+   inliers span more than ``support_span`` along both principal directions or hold more
+   than ``support_fraction`` of the points; an object's face never does.
+2. **Boundaries.** Between neighbouring pixels the surface is cut where the depth jumps
+   (more than the sensor's noise allows at that range), where two surfaces meet in a
+   concave crease (touching objects, an object standing on another: convex creases, the
+   edges of one box, are kept whole), and where the colour changes (chroma and lightness
+   in CIELAB; shading changes lightness mostly, so it is weighted down).
+3. **Instances.** Connected regions of what is left (scipy ``ndimage.label``) large enough
+   to be objects seed the instances; boundary pixels join their nearest seed.
+4. **The prompt.** Each instance is described (colour, fitted primitive, size:
+   :mod:`policy.segmentation.attributes`) and the prompt's words, mapped to attributes by
+   :mod:`policy.segmentation.prompt`, select among them. Words that are no attribute (e.g.
+   "mug") cannot be checked from geometry: they do not reject an instance.
+
+Callers zero the depth of what must be ignored (the robot's own arm: ``deploy`` does so
+with the arm's collision spheres at the observed joint state).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+from scipy import ndimage
+
+from policy.segmentation.base import Instance, SegmenterConfig, check_frame
+
+
+@dataclass(frozen=True)
+class GeometricConfig:
+    """The geometric pipeline's thresholds (documented in the module docstring)."""
+
+    plane_dist: float = 0.005  #: m, RANSAC inlier distance
+    plane_rel: float = 0.004  #: m / m^2, added to it for the inliers: the noise at range
+    max_planes: int = 10  #: planes searched at most
+    support_span: float = 0.25  #: m, a plane region wider than this is support
+    min_support_pixels: int = 300  #: a smaller plane region is no support
+    #: m: a plane region longer than support_span and narrower than this is a bin's wall
+    #: or rim (an object's face that long and that narrow is rare)
+    max_wall_height: float = 0.12
+    #: depth jump (m) that separates surfaces: jump_abs + jump_rel * z^2 (the Carmine's
+    #: axial noise grows with the square of the range)
+    jump_abs: float = 0.006
+    jump_rel: float = 0.012
+    crease_deg: float = 30.0  #: concave crease angle that separates surfaces
+    normal_step: int = 3  #: px, stencil of the normal estimate (wider is smoother)
+    colour_delta: float = 22.0  #: CIELAB distance (lightness weighted 0.35) that separates
+    min_seed_pixels: int = 60  #: a region smaller than this is no seed (it joins a neighbour)
+    max_grow_px: float = 10.0  #: px a boundary pixel may be from the seed it joins
+
+
+class GeometricSegmenter:
+    """Support removal, boundary cuts, region growing, attribute-based prompt matching."""
+
+    name = "geometric"
+
+    def __init__(
+        self, cfg: SegmenterConfig = SegmenterConfig(), geo: GeometricConfig | None = None
+    ):
+        self.cfg = cfg
+        self.geo = geo or GeometricConfig()
+
+    # ------------------------------------------------------------------ public
+    def segment(self, rgb, depth, K, prompt: str) -> list[Instance]:
+        from policy.segmentation.prompt import parse_prompt
+
+        query = parse_prompt(prompt)  # a prompt naming nothing is refused before any work
+        check_frame(rgb, depth, K)
+        labels = self.instances(rgb, depth, K)
+        return self.select(labels, rgb, depth, K, query)
+
+    def instances(self, rgb: np.ndarray, depth: np.ndarray, K: np.ndarray) -> np.ndarray:
+        """int32 (H, W) instance ids (0: support, background or no depth), every object."""
+        g = self.geo
+        depth = np.asarray(depth, np.float32)
+        pts = _points(depth, K)
+        valid = depth > 0
+        fg = valid & ~self._support(pts, valid)
+        smooth = _smooth_depth(depth)
+        normals = _normals(_points(smooth, K), valid, g.normal_step)
+        cut = self._boundaries(pts, smooth, normals, rgb, fg)
+        # thin leftovers (the edges of removed planes, a bin's rim) seed nothing
+        core = ndimage.binary_opening(fg & ~cut, iterations=1)
+        seeds, n = ndimage.label(core)
+        if n == 0:
+            return np.zeros(depth.shape, np.int32)
+        sizes = np.bincount(seeds.ravel(), minlength=n + 1)
+        keep = sizes >= g.min_seed_pixels
+        keep[0] = False
+        relabel = np.zeros(n + 1, np.int32)
+        relabel[keep] = np.arange(1, int(keep.sum()) + 1)
+        seeds = relabel[seeds]
+        if seeds.max() == 0:
+            return np.zeros(depth.shape, np.int32)
+        # boundary pixels and small regions join the nearest seed
+        dist, (iy, ix) = ndimage.distance_transform_edt(seeds == 0, return_indices=True)
+        grown = np.where(fg & (dist <= g.max_grow_px), seeds[iy, ix], 0)
+        # a grown pixel must be on its seed's surface: not across a depth jump from it
+        near = np.abs(depth - depth[iy, ix]) < 4 * (g.jump_abs + g.jump_rel * depth**2)
+        grown = np.where(near | (seeds > 0), grown, 0)
+        counts = np.bincount(grown.ravel(), minlength=int(grown.max()) + 1)
+        small = counts < self.cfg.min_pixels
+        small[0] = True
+        relabel = np.zeros(len(counts), np.int32)
+        relabel[~small] = np.arange(1, int((~small).sum()) + 1)
+        return relabel[grown]
+
+    def select(self, labels, rgb, depth, K, query) -> list[Instance]:
+        """The instances of ``labels`` that ``query`` names, described and scored."""
+        from policy.segmentation.attributes import describe, select
+
+        pts = _points(np.asarray(depth, np.float32), K).reshape(-1, 3)
+        normals = _normals(_points(_smooth_depth(depth), K), depth > 0, 1).reshape(-1, 3)
+        flat = labels.ravel()
+        ids = [i for i in range(1, int(labels.max()) + 1) if (flat == i).any()]
+        attrs = []
+        for i in ids:
+            m = flat == i
+            attrs.append(describe(pts[m], normals[m], np.asarray(rgb).reshape(-1, 3)[m]))
+        if query.everything:
+            chosen = [(k, 1.0) for k in range(len(ids))]
+        else:
+            chosen = select(query, attrs)
+        out = []
+        for k, score in chosen:
+            a = attrs[k]
+            label = " ".join(x for x in (a.colour, a.shape) if x and x != "other") or "object"
+            out.append(Instance.from_mask(labels == ids[k], score, label, **_attr_dict(a)))
+        out.sort(key=lambda inst: (-inst.score, -int(inst.mask.sum())))
+        return out
+
+    # ----------------------------------------------------------------- stages
+    def _support(self, pts: np.ndarray, valid: np.ndarray) -> np.ndarray:
+        """(H, W) bool: pixels on a large plane (table, bin floor and walls, floor).
+
+        RANSAC finds planes in a strided sample of the cloud; a plane's inliers (at full
+        resolution, within the sensor's noise) are split into connected image regions, and
+        a region is support when it is large: wider than ``support_span`` along both of its
+        principal directions (a table, a floor), or, once a ground is known, longer than
+        that and narrower than ``max_wall_height`` (a bin's wall or rim). A plane through several objects'
+        faces at one height has many inliers but no large connected region."""
+        import open3d as o3d
+
+        g = self.geo
+        h, w = valid.shape
+        s = 4  # sample stride (px): ~19k points of a 640x480 image
+        sample_mask = np.zeros_like(valid)
+        sample_mask[::s, ::s] = True
+        sample_mask &= valid
+        flat = pts.reshape(-1, 3).astype(np.float64)
+        support = np.zeros((h, w), bool)
+        z = pts[..., 2]
+        tol = g.plane_dist + g.plane_rel * z**2  # the sensor's noise at each pixel's range
+        ground: np.ndarray | None = None
+        remaining = sample_mask.copy()
+        for _ in range(g.max_planes):
+            idx = np.nonzero(remaining.ravel())[0]
+            if len(idx) < 200:
+                break
+            pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(flat[idx]))
+            plane, inl = pcd.segment_plane(
+                distance_threshold=g.plane_dist, ransac_n=3, num_iterations=200
+            )
+            if len(inl) < 50:
+                break
+            n = np.asarray(plane[:3], float)
+            n /= np.linalg.norm(n)
+            d = float(plane[3]) / np.linalg.norm(plane[:3])
+            dist = np.abs(pts.reshape(-1, 3) @ n + d).reshape(h, w)
+            on = valid & ~support & (dist < tol)
+            regions, k = ndimage.label(on)
+            if k:
+                sizes = np.bincount(regions.ravel(), minlength=k + 1)
+                for r in np.nonzero(sizes >= g.min_support_pixels)[0]:
+                    if r == 0:
+                        continue
+                    m = regions == r
+                    p = pts[m]
+                    p = p[:: max(1, len(p) // 3000)]
+                    c = p - p.mean(axis=0)
+                    _, _, vt = np.linalg.svd(c, full_matrices=False)
+                    proj = c @ vt[:2].T
+                    span = np.percentile(proj, 99, axis=0) - np.percentile(proj, 1, axis=0)
+                    wide = min(span) > g.support_span
+                    # a bin's wall (upright) or rim (level, narrow): long and narrow
+                    long_narrow = (
+                        ground is not None
+                        and max(span) > g.support_span
+                        and min(span) < g.max_wall_height
+                    )
+                    if wide or long_narrow:
+                        support |= m
+                        if ground is None and wide:
+                            ground = n
+            # the plane's sample points are done with, whether support or an object's face
+            remaining &= ~(dist < max(g.plane_dist, 1e-4))
+            remaining &= ~support
+        return support
+
+    def _boundaries(self, pts, depth, normals, rgb, fg) -> np.ndarray:
+        """(H, W) bool: pixels next to a depth jump, a concave crease or a colour edge."""
+        g = self.geo
+        lab = cv2.cvtColor(cv2.GaussianBlur(np.asarray(rgb), (5, 5), 0), cv2.COLOR_RGB2LAB)
+        lab = lab.astype(np.float32) * np.array([100 / 255, 1, 1], np.float32)
+        lab -= np.array([0, 128, 128], np.float32)
+        z = depth
+        cut = np.zeros(fg.shape, bool)
+        h, w = fg.shape
+
+        def pairs(dy, dx):  # index pairs (a, b) with b = a + (dy, dx), dy >= 0
+            ca = slice(0, w - dx) if dx >= 0 else slice(-dx, w)
+            cb = slice(dx, w) if dx >= 0 else slice(0, w + dx)
+            return (slice(0, h - dy), ca), (slice(dy, h), cb)
+
+        cut = np.zeros(fg.shape, bool)
+        k = 2 * g.normal_step  # creases are compared across the normals' smoothing width
+        for dy, dx in ((0, 1), (1, 0), (1, 1), (1, -1)):
+            a, b = pairs(dy, dx)
+            both = fg[a] & fg[b]
+            za, zb = z[a], z[b]
+            jump = np.abs(za - zb) > g.jump_abs + g.jump_rel * np.minimum(za, zb) ** 2
+            dl = lab[a] - lab[b]
+            colour = np.sqrt((0.35 * dl[..., 0]) ** 2 + dl[..., 1] ** 2 + dl[..., 2] ** 2)
+            edge = both & (jump | (colour > g.colour_delta))
+            cut[a] |= edge
+            cut[b] |= edge
+            a, b = pairs(k * dy, k * dx)
+            na, nb = normals[a], normals[b]
+            cosang = np.sum(na * nb, axis=-1)
+            # concave: the normals turn towards each other across the step between points
+            concave = np.sum((na - nb) * (pts[a] - pts[b]), axis=-1) < 0
+            crease = fg[a] & fg[b] & (cosang < np.cos(np.deg2rad(g.crease_deg))) & concave
+            cut[a] |= crease
+            cut[b] |= crease
+        return cut
+
+
+def _attr_dict(a) -> dict:
+    return dict(
+        colour=a.colour,
+        lab=[float(x) for x in a.lab],
+        shape=a.shape,
+        shape_fit=float(a.shape_fit),
+        size=float(a.size),
+        n_points=int(a.n_points),
+    )
+
+
+def _points(depth: np.ndarray, K: np.ndarray) -> np.ndarray:
+    """(H, W, 3) camera-frame points of a depth image (m)."""
+    h, w = depth.shape
+    u, v = np.meshgrid(np.arange(w, dtype=np.float32), np.arange(h, dtype=np.float32))
+    z = depth.astype(np.float32)
+    return np.stack([(u - K[0, 2]) * z / K[0, 0], (v - K[1, 2]) * z / K[1, 1], z], -1)
+
+
+def _smooth_depth(depth: np.ndarray) -> np.ndarray:
+    """Edge-preserving smoothing (bilateral, 1 cm range kernel): the Carmine's quantisation
+    steps and noise would otherwise read as creases; holes stay holes."""
+    d = np.asarray(depth, np.float32)
+    s = cv2.bilateralFilter(d, 7, 0.01, 3.0)
+    return np.where(d > 0, s, 0.0).astype(np.float32)
+
+
+def _normals(p: np.ndarray, valid: np.ndarray, step: int) -> np.ndarray:
+    """(H, W, 3) unit normals facing the camera from an organised point image, central
+    differences ``step`` pixels wide (zero where a neighbour has no depth)."""
+    k = max(1, int(step))
+    pp = np.pad(p, ((k, k), (k, k), (0, 0)), mode="edge")
+    vp = np.pad(valid, k, mode="constant")
+    dx = pp[k:-k, 2 * k :] - pp[k:-k, : -2 * k]
+    dy = pp[2 * k :, k:-k] - pp[: -2 * k, k:-k]
+    n = np.cross(dx, dy)
+    norm = np.linalg.norm(n, axis=-1, keepdims=True)
+    n = np.where(norm > 0, n / np.maximum(norm, 1e-12), 0.0)
+    n = np.where(np.sum(n * p, axis=-1, keepdims=True) > 0, -n, n)
+    ok = valid & vp[k:-k, 2 * k :] & vp[k:-k, : -2 * k] & vp[2 * k :, k:-k] & vp[: -2 * k, k:-k]
+    return np.where(ok[..., None], n, 0.0).astype(np.float32)
