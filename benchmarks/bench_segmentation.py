@@ -285,7 +285,7 @@ def main() -> None:
         out = dict(
             results, instances={f"{k[0]}/{k[1]}": v for k, v in results["instances"].items()}
         )
-        args.json.write_text(json.dumps(out, indent=1))
+        args.json.write_text(json.dumps(out, indent=1, default=float))
 
 
 if __name__ == "__main__":

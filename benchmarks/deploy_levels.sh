@@ -3,21 +3,24 @@
 # log per scene, then `deploy report` per policy. The levels are the paper's real-robot
 # presets: level1 = 20 primitive objects on the table, level2 = 40 objects in a bin,
 # mix = 60 objects in a bin (`deploy pick-all --preset`).
-# Usage: bash benchmarks/deploy_levels.sh [SCENES_L1] [SCENES_L2] [SCENES_MIX] [POLICIES] [SENSING]
+# Usage: bash benchmarks/deploy_levels.sh [SCENES_L1] [SCENES_L2] [SCENES_MIX] [POLICIES] [SENSING] [SEGMENTER]
 #   SENSING: realistic (default: Carmine depth + calibration error, as a real Fetch) | ideal
-#   (exact depth, exact calibration). Defaults 10 10 10 "analytic dexnet" realistic.
-# Scene seeds are 1000, 1001, ...; logs go to ${DEPLOY_RUNS:-runs/deploy}/SENSING/POLICY/.
+#   (exact depth, exact calibration). SEGMENTER: geometric (default: masks from RGB-D alone)
+#   | sim (the renderer's masks). Defaults 10 10 10 "analytic dexnet" realistic geometric.
+# Scene seeds are 1000, 1001, ...; logs go to ${DEPLOY_RUNS:-runs/deploy}/SENSING/SEGMENTER/POLICY/.
 # A finished run leaves NAME.mcap.done: rerunning skips it, so the script resumes, and a
 # larger count only adds scenes. An interrupted scene is run again from the start.
 set -uo pipefail
 cd "$(dirname "$0")/.."
 N1=${1:-10}; N2=${2:-10}; N3=${3:-10}; POLICIES=${4:-"analytic dexnet"}; SENSING=${5:-realistic}
+SEG=${6:-geometric}
+case "$SEG" in geometric|sim) ;; *) echo "SEGMENTER must be geometric or sim, got '$SEG'" >&2; exit 2 ;; esac
 case "$SENSING" in
   realistic) FLAGS=(--depth-model carmine --calibration-error) ;;
   ideal) FLAGS=(--depth-model ideal --no-calibration-error) ;;
   *) echo "SENSING must be realistic or ideal, got '$SENSING'" >&2; exit 2 ;;
 esac
-OUT=${DEPLOY_RUNS:-runs/deploy}/$SENSING
+OUT=${DEPLOY_RUNS:-runs/deploy}/$SENSING/$SEG
 run() {  # policy preset scenes
   local p=$1 preset=$2 k=$3
   mkdir -p "$OUT/$p/$preset"
@@ -26,7 +29,7 @@ run() {  # policy preset scenes
     [ -s "$f.done" ] && continue
     t0=$(date +%s)
     if .venv/bin/deploy pick-all --policy "$p" --scene $((1000 + s)) --preset "$preset" \
-        "${FLAGS[@]}" --log "$f" --overwrite --json > "$f.json"; then
+        --segmenter "$SEG" "${FLAGS[@]}" --log "$f" --overwrite --json > "$f.json"; then
       echo "$(( $(date +%s) - t0 ))" > "$f.done"
       echo "$SENSING $p $preset scene $s: $(python3 -c "import json; r=json.load(open('$f.json')); print(r['successes'], '/', r['attempts'], 'picked', r['objects_picked'], '/', r['scene']['objects'], round(r['seconds']), 's')")"
     else
@@ -38,6 +41,6 @@ for p in $POLICIES; do run "$p" level1 "$N1"; done
 for p in $POLICIES; do run "$p" level2 "$N2"; done
 for p in $POLICIES; do run "$p" mix "$N3"; done
 for p in $POLICIES; do
-  echo "== $SENSING $p"
+  echo "== $SENSING $SEG $p"
   .venv/bin/deploy report "$OUT/$p"/*/scene*.mcap --out "$OUT/$p/report"
 done

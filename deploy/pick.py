@@ -184,11 +184,7 @@ def pick_all(
         rec = attempt(robot, cup, cfg, policy, planner, segmenter, crop, len(attempts), memory)
         if rec is None:  # nothing (left) to pick
             if not attempts and not memory.picked_targets and not cfg.search:
-                seen = ", ".join(memory.seen[:12]) or "no object at all"
-                raise NoMatchError(
-                    f"--prompt {cfg.prompt!r}: nothing the camera sees matches (it sees: "
-                    f"{seen}); name one of them, or use 'deploy pick' to search"
-                )
+                raise NoMatchError(no_match_message(cfg.prompt, len(memory.seen)))
             cleared = True
             if given_up:
                 stopped_reason = f"gave up on {len(given_up)} object(s) after failed attempts"
@@ -234,13 +230,16 @@ def first_look(robot, segmenter: Segmenter, prompt: str, search: bool) -> list[I
     depth = workspace_depth(self_filter(obs, planner), obs, workspace_crop(robot))
     found = segmenter.segment(obs.rgb, depth, obs.K, prompt)
     if not found and not search:
-        seen = [i.label for i in segmenter.segment(obs.rgb, depth, obs.K, "all objects")]
-        raise NoMatchError(
-            f"--prompt {prompt!r}: nothing the camera sees matches (it sees: "
-            f"{', '.join(seen[:12]) or 'no object at all'}); name one of them, or use "
-            "'deploy pick' to search"
-        )
+        seen = segmenter.segment(obs.rgb, depth, obs.K, "all objects")
+        raise NoMatchError(no_match_message(prompt, len(seen)))
     return found
+
+
+def no_match_message(prompt: str, n_seen: int) -> str:
+    return (
+        f"--prompt {prompt!r}: nothing the camera sees matches (it sees {n_seen} object(s)); "
+        "describe one of them by colour, shape or size, or use 'deploy pick' to search"
+    )
 
 
 def _true_targets(robot, prompt: str) -> set[int]:
@@ -391,7 +390,7 @@ def attempt(
         instances = segmenter.segment(obs.rgb, depth, obs.K, "all objects")
         memory.on_target = False
     memory.seen = [i.label for i in instances]
-    if not instances:
+    if not instances and not index:  # for the error message: what is there at all
         memory.seen = [i.label for i in segmenter.segment(obs.rgb, depth, obs.K, "all objects")]
     labels = instance_labels(instances, depth.shape)
     timings["segment"] = time.perf_counter() - t

@@ -40,12 +40,12 @@ class GeometricConfig:
 
     plane_dist: float = 0.005  #: m, RANSAC inlier distance
     plane_rel: float = 0.004  #: m / m^2, added to it for the inliers: the noise at range
-    max_planes: int = 10  #: planes searched at most
+    max_planes: int = 16  #: planes searched at most
     support_span: float = 0.25  #: m, a plane region wider than this is support
     min_support_pixels: int = 300  #: a smaller plane region is no support
     #: m: a plane region longer than support_span and narrower than this is a bin's wall
     #: or rim (an object's face that long and that narrow is rare)
-    max_wall_height: float = 0.12
+    max_wall_height: float = 0.20
     #: depth jump (m) that separates surfaces: jump_abs + jump_rel * z^2 (the Carmine's
     #: axial noise grows with the square of the range)
     jump_abs: float = 0.006
@@ -117,20 +117,20 @@ class GeometricSegmenter:
         """The instances of ``labels`` that ``query`` names, described and scored."""
         from policy.segmentation.attributes import describe, select
 
-        pts = _points(np.asarray(depth, np.float32), K).reshape(-1, 3)
-        normals = _normals(_points(_smooth_depth(depth), K), depth > 0, 1).reshape(-1, 3)
         flat = labels.ravel()
         ids = [i for i in range(1, int(labels.max()) + 1) if (flat == i).any()]
+        if query.everything:  # nothing to check: no instance is described (it takes time)
+            out = [Instance.from_mask(labels == i, 1.0, "object") for i in ids]
+            out.sort(key=lambda inst: -int(inst.mask.sum()))
+            return out
+        pts = _points(np.asarray(depth, np.float32), K).reshape(-1, 3)
+        normals = _normals(_points(_smooth_depth(depth), K), depth > 0, 1).reshape(-1, 3)
         attrs = []
         for i in ids:
             m = flat == i
             attrs.append(describe(pts[m], normals[m], np.asarray(rgb).reshape(-1, 3)[m]))
-        if query.everything:
-            chosen = [(k, 1.0) for k in range(len(ids))]
-        else:
-            chosen = select(query, attrs)
         out = []
-        for k, score in chosen:
+        for k, score in select(query, attrs):
             a = attrs[k]
             label = " ".join(x for x in (a.colour, a.shape) if x and x != "other") or "object"
             out.append(Instance.from_mask(labels == ids[k], score, label, **_attr_dict(a)))

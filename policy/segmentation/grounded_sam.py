@@ -4,7 +4,11 @@ What was chosen, and why:
 
 - Thresholds: ``SegmenterConfig.box_threshold`` 0.27 and ``text_threshold`` 0.3 by default,
   the values in the paper's public code. A query is kept when its best token probability
-  exceeds the box threshold; its label is the prompt tokens above the text threshold.
+  exceeds the box threshold (as Grounding DINO does). It is named by the prompt phrase
+  holding its most probable token, and dropped when that token's probability is not over
+  the text threshold: such a box passed on ``[CLS]``/``.`` tokens alone and Grounding DINO
+  would give it an empty label (its processor instead joins every token over the threshold
+  into one label, "red mug blue box", useless with several phrases).
 - Prompt: the paper's (and Grounding DINO's) convention: lower case, every phrase ends with
   ".", phrases separated by "." (``"red mug. blue box."``; a prompt's "," and ";" split
   phrases too); leading articles are dropped.
@@ -14,7 +18,8 @@ What was chosen, and why:
   per box the mask with the highest predicted IoU is kept, up-sampled to the image size and
   binarised at SAM's logit 0. Instances under ``min_pixels`` pixels are dropped.
 - ``score`` is the detector's box score (what the prompt names), ``box`` the detector's box
-  clipped to the image; SAM's predicted IoU is kept in ``attributes["sam_iou"]``.
+  clipped to the image; ``attributes`` keep SAM's predicted IoU (``sam_iou``), the phrase's
+  token probability (``text_score``) and the normalised prompt.
 - Weights are only read from disk (``local_files_only``): this backend never downloads.
   :mod:`policy.segmentation.random_models` writes random stand-ins for tests and timing.
 """
@@ -27,12 +32,12 @@ from pathlib import Path
 import numpy as np
 
 from policy.segmentation.base import Instance, SegmentationError, SegmenterConfig, check_frame
+from policy.segmentation.prompt import ALL_WORDS as PROMPT_ALL_WORDS
 
 #: a prompt made only of these words (and articles) asks for every object: "object."
-ALL_WORDS = frozenset(
-    {"all", "every", "everything", "any", "anything", "object", "objects", "thing", "things"}
-    | {"item", "items", "of", "them"}
-)
+#: words that ask for every object: the prompt reader's (one list for every backend), plus
+#: the glue of "all of them"
+ALL_WORDS = PROMPT_ALL_WORDS | {"any", "of", "them"}
 ARTICLES = frozenset({"a", "an", "the"})
 GENERIC_PHRASE = "object"
 
@@ -127,7 +132,7 @@ class GroundedSamSegmenter:
         except ImportError as e:
             raise SegmentationError(
                 f"the groundingdino-sam segmenter needs transformers ({e}): "
-                "`pip install 'transformers>=4.40'`, or use --segmenter geometric"
+                "`pip install 'transformers>=4.50'`, or use --segmenter geometric"
             ) from e
         self._torch = torch
         self.device = _device(cfg.device)
@@ -198,8 +203,7 @@ class GroundedSamSegmenter:
         )[0]
         boxes = result["boxes"].float().cpu().numpy().reshape(-1, 4)
         scores = result["scores"].float().cpu().numpy().reshape(-1)
-        # the processor joins every token over text_threshold into one label ("red mug blue
-        # box"); with several phrases each box is instead named by its best phrase
+        # named by its best phrase instead of the processor's joined label (module docstring)
         probs = outputs.logits[0].sigmoid().float().cpu().numpy()  # (queries, max_text_len)
         probs = probs[probs.max(-1) > self.cfg.box_threshold]  # the processor's keep rule
         if len(probs) != len(boxes):
@@ -211,13 +215,13 @@ class GroundedSamSegmenter:
         boxes = np.clip(boxes, 0.0, [w, h, w, h])
         # a box squeezed to under a pixel by clipping lies outside the image: nothing to mask
         ok = (boxes[:, 2] - boxes[:, 0] >= 1.0) & (boxes[:, 3] - boxes[:, 1] >= 1.0)
+        ok &= text_score > self.cfg.text_threshold
         return boxes[ok], scores[ok], [phrase_of_box[i] for i in np.flatnonzero(ok)], text_score[ok]
 
     def _phrases(self, probs: np.ndarray, input_ids, text: str) -> tuple[list[str], np.ndarray]:
         """Per box, the prompt phrase with the most probable token, and that probability.
         Phrases are the token runs between delimiters (``[CLS]``, ``.``, ``[SEP]``), in the
-        order of ``text``'s phrases; a box whose best token stays under ``text_threshold``
-        still gets its best phrase (Grounding DINO would leave it unnamed)."""
+        order of ``text``'s phrases."""
         ids = input_ids.tolist()[: probs.shape[1]]
         spans, start = [], None
         for i, t in enumerate(ids):

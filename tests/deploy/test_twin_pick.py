@@ -310,4 +310,10 @@ def test_a_prompt_naming_nothing_seen_is_refused_at_the_first_look(twin):
     with pytest.raises(NoMatchError, match="nothing the camera sees matches"):
         first_look(twin, seg, f"the {absent} thing", search=False)
     assert first_look(twin, seg, f"the {absent} thing", search=True) == []
-    assert len(first_look(twin, seg, "all objects", search=False)) == len(twin.on_table())
+    # "all objects": every object on the table is one instance (IoU > 0.5 with its truth)
+    found = first_look(twin, seg, "all objects", search=False)
+    truth = twin.last_truth
+    for oid in twin.on_table():
+        m = truth == oid
+        best = max((i.mask & m).sum() / (i.mask | m).sum() for i in found)
+        assert best > 0.5, (oid, twin.objects[oid].name, best)
