@@ -371,8 +371,9 @@ def observation_from_view(
     Everything comes from the depth image, as a robot has it: the surface is estimated
     from it for ``sensor`` (:func:`policy.surface.estimate_surface`; exact depth is used
     as it is) and the normals from that surface. The view's own ``normals`` (the
-    renderer's) are never read. Its ``seg`` masks are still the given ones (ground truth
-    for rendered views, until a segmenter supplies them)."""
+    renderer's) are never read. Its ``seg`` masks are taken as given: a segmenter's in the
+    pick loop and ``policy predict`` (:mod:`policy.segmentation`), the renderer's in
+    ``policy eval``."""
     from policy.surface import DepthFilterConfig, estimate_surface
     from sim.camera import View
 

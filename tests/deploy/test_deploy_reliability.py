@@ -23,8 +23,6 @@ from deploy.replay import replay_log, same_top
 from deploy.report import trial_report
 from deploy.trial_log import TOPIC_OUTCOME, TrialLogger, read_trials
 from deploy.types import AttemptRecord, RobotObservation
-from policy.segmentation.prompt import match_catalogue, parse_prompt
-from policy.segmentation.prompt import stem as _stem
 from sim.errors import ConfigError
 from sim.grasp import Grasps
 
@@ -244,68 +242,7 @@ def test_overwrite_keeps_the_old_log_until_the_run_ends(tmp_path):
         TrialLogger(log, {})
 
 
-# ----------------------------------------------------------------------------- prompts
-
-CATALOGUE = {
-    1: dict(name="red mug", color="red", category="mug"),
-    2: dict(name="blue mug", color="blue", category="mug"),
-    3: dict(name="red bottle", color="red", category="bottle"),
-    4: dict(name="green l-bracket", color="green", category="l-bracket"),
-    5: dict(name="white glass", color="white", category="glass"),
-    6: dict(name="grey box", color="grey", category="box"),
-}
-EVERY = set(CATALOGUE)
-
-
-@pytest.mark.parametrize(
-    ("prompt", "expected"),
-    [
-        ("", None),
-        ("   ", None),
-        (",.;", None),
-        ("s", None),
-        ("the", None),
-        ("a the", None),
-        ("the s", None),
-        ("all objects", EVERY),
-        ("everything", EVERY),
-        ("all", EVERY),
-        ("red mug", {1}),
-        ("the red mug", {1}),
-        ("Red, Mug!", {1}),
-        ("mugs", {1, 2}),
-        ("all mugs", {1, 2}),
-        ("red", {1, 3}),
-        ("bracket", {4}),
-        ("l-brackets", {4}),
-        ("glasses", {5}),
-        ("glass", {5}),
-        ("boxes", {6}),
-        ("mu", set()),  # a word, not a part of one: "mu" is in "mug" but names nothing
-        ("ed", set()),
-        ("green cone", set()),
-    ],
-)
-def test_prompt_matching(prompt, expected):
-    if expected is None:
-        with pytest.raises(ConfigError, match="--prompt"):
-            match_catalogue(parse_prompt(prompt), CATALOGUE)
-    else:
-        assert match_catalogue(parse_prompt(prompt), CATALOGUE) == expected
-
-
-@pytest.mark.parametrize(
-    "word", ["s", "ss", "is", "as", "gas", "bus", "mugs", "glass", "glasses", "boxes", "dishes"]
-)
-def test_stemming_never_empties_a_word(word):
-    s = _stem(word)
-    assert len(s) >= min(3, len(word)) and word.startswith(s)
-    assert _stem(s) == s  # a singular stays as it is
-
-
-def test_parsed_prompt_keeps_the_content_words():
-    q = parse_prompt("the Red mugs")
-    assert not q.everything and q.words == ("red", "mug")
+# prompt reading and catalogue matching: tests/policy/test_prompt_attributes.py
 
 
 # ----------------------------------------------------------------------------- order
