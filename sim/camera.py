@@ -30,17 +30,6 @@ class CameraIntrinsics:
     def K(self) -> np.ndarray:
         return np.array([[self.fx, 0.0, self.cx], [0.0, self.fy, self.cy], [0.0, 0.0, 1.0]])
 
-    def scaled(self, factor: float) -> CameraIntrinsics:
-        """The same camera at ``factor`` times the resolution (for fast previews)."""
-        return CameraIntrinsics(
-            round(self.width * factor),
-            round(self.height * factor),
-            self.fx * factor,
-            self.fy * factor,
-            self.cx * factor,
-            self.cy * factor,
-        )
-
 
 #: PrimeSense Carmine 1.09 depth stream, 640 x 480, OpenNI's nominal focal length.
 CARMINE_109 = CameraIntrinsics(640, 480, 570.34, 570.34, 319.5, 239.5)
@@ -70,11 +59,6 @@ class View:
     normals: np.ndarray  #: float32 (H,W,3), world frame, unit, facing the camera
     K: np.ndarray  #: (3,3)
     cam_to_world: np.ndarray  #: (4,4) OpenCV convention
-
-    @property
-    def intrinsics(self) -> CameraIntrinsics:
-        h, w = self.depth.shape
-        return CameraIntrinsics(w, h, self.K[0, 0], self.K[1, 1], self.K[0, 2], self.K[1, 2])
 
 
 def sample_cameras(
