@@ -598,6 +598,9 @@ def plan_first(
 
 
 def _object_z(robot, oid: int) -> float | None:
+    """The twin's true height of object ``oid`` (None on a real robot, or where the chosen
+    instance covers no true object: a fragment of something else)."""
     if hasattr(robot, "object_positions"):
-        return float(robot.object_positions()[oid][2])
+        p = robot.object_positions().get(oid)
+        return None if p is None else float(p[2])
     return None
