@@ -397,3 +397,16 @@ def test_same_top_compares_the_first_candidates():
     moved[1, 0] += 0.01
     assert same_top(objs, pos, objs, moved, 1) and not same_top(objs, pos, objs, moved, 2)
     assert not same_top(objs, pos, objs[::-1], pos, 1)
+
+
+def test_an_instance_over_no_true_object_has_no_true_height():
+    from deploy.pick import _object_z, credited_object
+
+    truth = np.zeros((4, 4), np.int32)
+    truth[:2] = 7
+    labels = np.zeros((4, 4), np.int32)
+    labels[2:] = 1  # an instance where the renderer sees only background
+    labels[:2] = 2
+    assert credited_object(truth, labels, 1) == -1 and credited_object(truth, labels, 2) == 7
+    robot = SimpleNamespace(object_positions=lambda: {7: np.array([0.0, 0.0, 0.1])})
+    assert _object_z(robot, -1) is None and _object_z(robot, 7) == 0.1
