@@ -30,6 +30,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import trimesh
+from scipy import ndimage
 from scipy.spatial import cKDTree
 
 from policy.observation import Observation, SensorModel
@@ -64,6 +65,12 @@ class DepthFilterConfig:
     #: of its 8 neighbours, instance neighbours with depth a dropout (no return) needs to
     #: be filled by the fit: single-pixel holes are filled, shadows and silhouettes are not
     fill_neighbours: int = 6
+    #: a hole (connected pixels without data) of at most this many pixels that only one
+    #: instance's surface surrounds is a dropout inside that surface, filled by the fit as
+    #: Dex-Net inpaints its depth images: the Carmine leaves 1-5 px holes on dark or
+    #: grazing patches, and a seal's 8 perimeter rays must not fall through them. A shadow
+    #: or a silhouette touches another surface (or the image's edge) and stays a hole
+    max_hole_px: int = 16
     passes: int = 2  #: fits, each around the previous one (the first around a median)
     #: depth weight: "tukey" (biweight, zero beyond range_k) or "gauss" (a bilateral
     #: filter's, which blurs a few-sigma step over twice the width)
@@ -74,6 +81,8 @@ class DepthFilterConfig:
             raise ConfigError("depth filter: need radius_px >= 1, sigma_px > 0, range_k > 0")
         if not (self.outlier_k > 0 and 0 < self.min_support <= 1):
             raise ConfigError("depth filter: need outlier_k > 0 and min_support in (0, 1]")
+        if self.max_hole_px < 0:
+            raise ConfigError("depth filter: max_hole_px must be >= 0 (0: fill no holes)")
         if not 0 <= self.fill_neighbours <= 9:
             raise ConfigError("depth filter: fill_neighbours must be in 0..8 (9: never fill)")
         if not (self.passes >= 1 and self.kernel in ("tukey", "gauss")):
@@ -149,6 +158,11 @@ def estimate_surface(
     data = valid & ~outlier  # the pixels that enter the fits
     neighbours = count - valid  # valid instance neighbours, centre excluded
     target = data | ((~valid | outlier) & (neighbours >= cfg.fill_neighbours) & (ref > 0))
+    enclosed, hole_ref, hole_id = _enclosed_holes(z, data, ids, cfg.max_hole_px)
+    target |= enclosed
+    ids = np.where(enclosed, hole_id, ids)  # fitted from the surface around it
+    ref = np.where(enclosed & ~(ref > 0), hole_ref, ref)
+    sig = np.where(enclosed, sensor.sigma(np.maximum(ref, 1e-3)), sig)
     # a pixel's label in the fits: its instance where it is data, else none (-3)
     label = np.where(data, ids, -3)
     for _ in range(cfg.passes):
@@ -164,6 +178,54 @@ def estimate_surface(
         sigma.astype(np.float32),
         slope.astype(np.float32),
     )
+
+
+def _enclosed_holes(z, data, ids, max_px: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The pixels of holes (8-connected pixels without ``data``) of at most ``max_px``
+    pixels whose outer neighbours are all data of one instance, away from the image's
+    edge; for each, the median depth of its hole's outer neighbours and their instance
+    (0 elsewhere)."""
+    h, w = z.shape
+    none = np.zeros((h, w), bool), np.zeros((h, w)), np.zeros((h, w), np.int32)
+    if max_px <= 0 or data.all():
+        return none
+    lab, n = ndimage.label(~data, structure=np.ones((3, 3), bool))
+    area = np.bincount(lab.ravel(), minlength=n + 1)
+    small = area <= max_px
+    small[0] = False
+    edge = np.unique(np.concatenate([lab[0], lab[-1], lab[:, 0], lab[:, -1]]))
+    small[edge] = False
+    if not small.any():
+        return none
+    # every (hole, outer neighbour) pair: an 8-neighbour of a hole pixel outside its hole
+    # is data (a non-data one would belong to the same 8-connected hole)
+    hole_of, nb_id, nb_z = [], [], []
+    for dv in (-1, 0, 1):
+        for du in (-1, 0, 1):
+            if dv == du == 0:
+                continue
+            ln = _shift(lab, dv, du, 0)
+            sel = small[lab] & (ln != lab)
+            hole_of.append(lab[sel])
+            nb_id.append(_shift(ids, dv, du, -2)[sel])
+            nb_z.append(_shift(z, dv, du, 0.0)[sel])
+    hole_of, nb_id, nb_z = map(np.concatenate, (hole_of, nb_id, nb_z))
+    lo = np.full(n + 1, np.iinfo(np.int32).max)
+    hi = np.full(n + 1, np.iinfo(np.int32).min)
+    np.minimum.at(lo, hole_of, nb_id)
+    np.maximum.at(hi, hole_of, nb_id)
+    one = small & (lo == hi) & (lo > 0)  # surrounded by one object's surface
+    if not one.any():
+        return none
+    order = np.lexsort((nb_z, hole_of))
+    hole_of, nb_z = hole_of[order], nb_z[order]
+    starts = np.searchsorted(hole_of, np.arange(n + 1))
+    counts = np.bincount(hole_of, minlength=n + 1)
+    med = np.zeros(n + 1)
+    k = np.nonzero(one)[0]
+    med[k] = nb_z[starts[k] + (counts[k] - 1) // 2]
+    enclosed = one[lab]
+    return enclosed, np.where(enclosed, med[lab], 0.0), np.where(enclosed, lo[lab], 0)
 
 
 def _plane_fit(z, label, ids, ref, sig, cfg: DepthFilterConfig):

@@ -144,7 +144,8 @@ def dexnet_seal(
     """The DexNet 3.0 spring-pyramid seal model, evaluated on the target object only.
 
     ``tolerance`` (M,) m: each spring's change of length may be this much larger before it
-    counts as strain (what a noisy sensor cannot resolve); None: no allowance."""
+    counts as strain, and the surface may reach this far into the cone before it counts as
+    a collision (what a noisy sensor cannot resolve); None: no allowance."""
     m = len(grasps)
     if m == 0:
         return SealResult(np.zeros(0, bool), np.zeros(0, np.int8), np.zeros(0, np.float32))
@@ -187,7 +188,8 @@ def dexnet_seal(
     tc, hc = _cast_target_only(
         geom, np.broadcast_to(apex[:, None, :], seg.shape), seg_dir, grasps.object_id, None
     )
-    cone_hit = (hc & (tc < seg_len * 0.97 - 1e-4)).any(axis=1)
+    # a noisy surface may rise into the cone by what the sensor cannot resolve
+    cone_hit = (hc & (tc < seg_len * 0.97 - 1e-4 - tol)).any(axis=1)
     reason = np.full(m, OK, np.int8)
     reason[max_strain > cup.deformation_threshold] = DEFORMED
     reason[cone_hit & ~missing] = CONE_COLLISION

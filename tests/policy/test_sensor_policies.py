@@ -226,3 +226,53 @@ def test_carmine_frame_of_a_real_scene_has_sealing_grasps(carmine_scene):
         pred = predict(obs, get_policy(name), CUP, LayerConfig(per_object=16))
         assert len(pred) and pred.scores[0] > 0.5, name
         assert (pred.scores > 0).sum() >= 3, name
+
+
+def _ball(seed: int):
+    """An 8 cm ball on a table seen from 0.7 m above through the Carmine's focal length,
+    exact and as the Carmine model delivers it."""
+    ball = trimesh.creation.icosphere(subdivisions=5, radius=0.04)
+    ball.apply_translation([0.0, 0.0, 0.04])
+    meshes = {0: box([0.4, 0.4, 0.01], [0, 0, -0.005]), 1: ball}
+    exact = raycast_view(meshes, [0.05, -0.05, 0.7], [0.0, 0.0, 0.0], 320, 240, 570.34)
+    return exact, _sense(exact, seed)
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_dexnet_seals_on_a_noisy_ball_as_on_the_exact_one(seed):
+    """The frame found dead in Table IV: on a small convex object every chord of the
+    8-spring pyramid lies a fraction of a millimetre under the surface, so that the
+    sensor's noise alone made every cone 'collide' with it (0 of 16 sealed before)."""
+    exact, noisy = _ball(seed)
+    sealing = []
+    for view, sensor in ((exact, IDEAL), (noisy, CARMINE)):
+        obs = observation_from_view(view, voxel=0.0, sensor=sensor)
+        pred = predict(obs, get_policy("dexnet"), CUP, LayerConfig(per_object=16))
+        on_ball = pred.grasps.object_id == 1
+        assert on_ball.sum() == 16
+        sealing.append(int((pred.scores[on_ball] > 0.5).sum()))
+    assert sealing[0] >= 6 and sealing[1] >= sealing[0] - 3, sealing
+
+
+def test_small_dropouts_inside_a_surface_are_filled_and_shadows_are_not(plate):
+    exact, noisy = plate
+    depth = noisy.depth.copy()
+    seg = exact.seg
+    ys, xs = np.nonzero(seg == 1)
+    cy, cx = int(np.median(ys)), int(np.median(xs))
+    depth[cy + 30 : cy + 33, cx - 40 : cx - 37] = 0  # a 3 x 3 dropout on the plate
+    depth[cy + 30 : cy + 35, cx + 40 : cx + 45] = 0  # 5 x 5: more than max_hole_px
+    # a 3 x 3 hole on the plate's rim, half on the table: a shadow, not a dropout
+    rim = int(xs.max())
+    depth[cy - 1 : cy + 2, rim - 1 : rim + 2] = 0
+    from policy.surface import DepthFilterConfig, estimate_surface
+
+    est = estimate_surface(depth, exact.K, seg, CARMINE)
+    filled = est.depth[cy + 30 : cy + 33, cx - 40 : cx - 37]
+    truth = exact.depth[cy + 30 : cy + 33, cx - 40 : cx - 37]
+    assert (filled > 0).all()
+    np.testing.assert_allclose(filled, truth, atol=3 * est.sigma.max())
+    assert (est.depth[cy + 31 : cy + 34, cx + 41 : cx + 44] == 0).all()
+    assert (est.depth[cy - 1 : cy + 2, rim - 1 : rim + 2] == 0).all()
+    none = estimate_surface(depth, exact.K, seg, CARMINE, DepthFilterConfig(max_hole_px=0))
+    assert (none.depth[cy + 31, cx - 39] == 0).all()
