@@ -18,8 +18,8 @@ import warnings
 
 import numpy as np
 
-from deploy.pick import PickConfig, pick_all, to_policy_observation, workspace_crop
-from deploy.planner import CollisionScene, PickPlan, Planner
+from deploy.pick import PickConfig, pick_all, to_policy_observation
+from deploy.planner import CollisionScene, PickPlan, make_planner
 from deploy.sim_fetch import SimFetch, TwinConfig
 from policy.layer import LayerConfig, predict
 from policy.policies import get_policy
@@ -40,9 +40,9 @@ def main() -> None:
     setup = time.perf_counter() - t
     robot.observe()  # the renderer's one-off pipeline compile (~4 s) is not an attempt's cost
     # planning time per grasp over the ranked candidates of one observation
-    planner = Planner(robot.kinematics, robot.limits)
+    planner = make_planner(robot.workspace, robot.cup)
     obs = robot.observe()
-    pobs = to_policy_observation(obs, obs.seg, workspace_crop(robot), planner)
+    pobs = to_policy_observation(obs, obs.seg, robot.workspace.crop, planner)
     pred = predict(pobs, get_policy(args.policy), robot.cup, LayerConfig(min_score=0.2))
     scene = CollisionScene(pobs.points, pobs.instance)
     inst = instance_ids(pobs)
@@ -62,7 +62,9 @@ def main() -> None:
         if isinstance(res, PickPlan):
             ok += 1
             ik_rk.append(res.ik_seconds + res.ruckig_seconds)
-    res = pick_all(robot, robot.cup, PickConfig(policy=args.policy, max_attempts=args.attempts))
+    res = pick_all(
+        robot, robot.cup, PickConfig(policy=args.policy, max_attempts=args.attempts), oracle=robot
+    )
     stages = ("observe", "segment", "infer", "plan", "execute")
     rows = {s: [a.timings.get(s, 0.0) for a in res.attempts] for s in stages}
     per_attempt = [sum(a.timings.get(s, 0.0) for s in stages) for a in res.attempts]

@@ -48,17 +48,18 @@ def frame_path(root: Path, preset: str, seed: int) -> Path:
 
 def make_frame(preset: str, seed: int, out: Path) -> None:
     """Build the twin scene, observe once, save what the segmenter gets and the truth."""
-    from deploy.pick import catalogue, self_filter, workspace_crop, workspace_depth
-    from deploy.planner import PlanConfig, Planner
+    from deploy.pick import self_filter, workspace_depth
+    from deploy.planner import make_planner
     from deploy.sim_fetch import SimFetch, TwinConfig
     from sim.files import atomic_open
     from sim.suction.cup import load_cup
 
     n, level = PRESETS[preset]
-    robot = SimFetch(TwinConfig(seed=seed, num_objects=n, level=level), load_cup())
+    cup = load_cup()
+    robot = SimFetch(TwinConfig(seed=seed, num_objects=n, level=level), cup)
     obs = robot.observe()
-    planner = Planner(robot.kinematics, robot.limits, PlanConfig())
-    depth = workspace_depth(self_filter(obs, planner), obs, workspace_crop(robot))
+    planner = make_planner(robot.workspace, cup)
+    depth = workspace_depth(self_filter(obs, planner), obs, robot.workspace.crop)
     truth = np.where(depth > 0, obs.seg, 0).astype(np.int32)
     with atomic_open(out, "wb") as f:
         np.savez_compressed(
@@ -67,39 +68,25 @@ def make_frame(preset: str, seed: int, out: Path) -> None:
             depth=depth,
             K=obs.K,
             truth=truth,
-            catalogue=json.dumps({str(k): v for k, v in catalogue(robot).items()}),
+            catalogue=json.dumps({str(k): v for k, v in robot.catalogue().items()}),
         )
 
 
 def frame_from_log(mcap: Path, out: Path) -> None:
     """The first frame of a pick-all log (the scene before any pick), made what the loop's
     segmenter got: the arm filtered with the twin's collision spheres, the workspace crop."""
-    from types import SimpleNamespace
-
-    from deploy.fetch_model import suction_fetch
-    from deploy.kinematics import FetchKinematics
-    from deploy.limits import load_limits
-    from deploy.pick import self_filter, workspace_crop, workspace_depth
-    from deploy.planner import PlanConfig, Planner
-    from deploy.sim_fetch import ARM_JOINTS, TwinConfig
+    from deploy.pick import self_filter, workspace_depth
+    from deploy.planner import make_planner
+    from deploy.replay import logged_workspace
     from deploy.trial_log import read_trials
     from sim.files import atomic_open
     from sim.suction.cup import load_cup
-    from sim.transforms import pose_to_matrix
 
     tf = read_trials(mcap)
     obs = tf.attempts[0].observation
-    twin = tf.metadata.get("twin", {})
-    cfg = TwinConfig()
-    model = suction_fetch(load_cup())
-    limits = load_limits(model.urdf, ARM_JOINTS)
-    bx, by = twin.get("base_xy", cfg.base_xy)
-    base = pose_to_matrix(
-        np.array([1.0, 0, 0, 0]), np.array([bx, by, -twin.get("table_height", cfg.table_height)])
-    )
-    planner = Planner(FetchKinematics(model, base, limits.bounds), limits, PlanConfig())
-    robot = SimpleNamespace(cfg=SimpleNamespace(table_half=twin.get("table_half", cfg.table_half)))
-    depth = workspace_depth(self_filter(obs, planner), obs, workspace_crop(robot))
+    ws = logged_workspace(tf.metadata, mcap)
+    planner = make_planner(ws, load_cup())
+    depth = workspace_depth(self_filter(obs, planner), obs, ws.crop)
     truth = np.where(depth > 0, obs.seg, 0).astype(np.int32)
     cat = {
         str(k): dict(name=v["name"], color=v["color"], category=v["category"])

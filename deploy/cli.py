@@ -31,7 +31,9 @@ def version() -> None:
     typer.echo(v("sim-suction"))
 
 
-ROBOTS = ("sim", "ros2")
+ROBOTS = ("auto", "sim", "ros2")
+#: s that --robot auto waits for a Fetch's arm controller to answer on the ROS 2 graph
+AUTO_TIMEOUT_S = 2.0
 #: the paper's real-robot protocol (Table III): objects and level per clutter level
 TWIN_PRESETS = {"level1": (20, "1"), "level2": (40, "2"), "mix": (60, "mix")}
 LEVELS = ("1", "2", "3", "mix")
@@ -69,14 +71,11 @@ def check_run(
 
         if importlib.util.find_spec("rclpy") is None:
             raise ConfigError(
-                "--robot ros2 needs rclpy, which is not installed: install ROS 2 Jazzy's "
-                "rclpy (see README, 'ROS 2'), or use --robot sim (the twin)"
+                "--robot ros2 needs rclpy, which is not installed: run scripts/setup_ros.sh "
+                "(README, 'ROS 2'), or use --robot sim (the twin)"
             )
-        raise ConfigError(
-            "--robot ros2: the pick loop needs the robot's workspace, kinematics and limits, "
-            "which the ROS 2 adapter does not give yet (the robot-boundary issue); masks "
-            "come from --segmenter geometric; use --robot sim for now"
-        )
+        if video is not None:
+            raise ConfigError("--video records the twin's overview camera: not with --robot ros2")
     if level not in LEVELS:
         raise ConfigError(f"--level {level!r}: choose one of {', '.join(LEVELS)}")
     if not 1 <= num_objects <= MAX_OBJECTS:
@@ -105,6 +104,31 @@ def check_run(
     return cup
 
 
+def choose_robot(kind: str, ros_config: Path | None = None) -> tuple[str, str]:
+    """(``sim`` or ``ros2``, why): ``auto`` is a live Fetch when its arm controller answers
+    on the ROS 2 graph within :data:`AUTO_TIMEOUT_S` (and rclpy is installed), else the
+    twin."""
+    if kind != "auto":
+        return kind, f"--robot {kind}"
+    from deploy.ros2_fetch import fetch_on_graph, load_ros2_config
+
+    found, why = fetch_on_graph(load_ros2_config(ros_config), AUTO_TIMEOUT_S)
+    kind = "ros2" if found else "sim"
+    typer.secho(f"--robot auto: {kind} ({why})", err=True, fg="cyan")
+    return kind, f"auto: {why}"
+
+
+def _real_robot(ros_config: Path | None, workspace: Path | None):
+    """A Fetch over ROS 2 (no oracle: nothing but its sensors), and what the log says of it."""
+    from deploy.robot.workspace import load_workspace
+    from deploy.ros2_fetch import Ros2Fetch, load_ros2_config
+
+    cfg = load_ros2_config(ros_config)
+    robot = Ros2Fetch(cfg, workspace=load_workspace(workspace))
+    meta = dict(ros2=asdict(cfg), sensing=dict(depth_model=cfg.depth_model))
+    return robot, None, meta
+
+
 def run_picks(
     *,
     prompt: str,
@@ -126,6 +150,8 @@ def run_picks(
     calibration_error: bool = True,
     segmenter: str | None = None,
     weights: str | None = None,
+    ros_config: Path | None = None,
+    workspace: Path | None = None,
 ) -> dict:
     """The body of ``pick-all`` / ``pick``: returns the run summary.
 
@@ -135,7 +161,7 @@ def run_picks(
     or the video is opened. With ``overwrite`` an existing log is kept whole until the run
     ends and then replaced (see :class:`deploy.trial_log.TrialLogger`); stderr says so.
     """
-    from deploy.pick import PickConfig, catalogue, first_look, pick_all
+    from deploy.pick import PickConfig, first_look, pick_all
     from deploy.sim_fetch import CalibrationError, SimFetch, TwinConfig
     from deploy.trial_log import TrialLogger
     from policy.segmentation import (
@@ -152,6 +178,12 @@ def run_picks(
         num_objects, level = TWIN_PRESETS[preset]
     check_depth_model(depth_model)
     seg_cfg = SegmenterConfig(segmenter or default_segmenter_name(weights), weights=weights)
+    robot_kind, robot_choice = choose_robot(robot_kind, ros_config)
+    if robot_kind == "ros2" and seg_cfg.name == "sim":
+        raise ConfigError(
+            "--segmenter sim reads the twin's renderer masks: a real robot has none; use "
+            "geometric or groundingdino-sam with --robot ros2"
+        )
     cup = check_run(
         prompt=prompt,
         robot_kind=robot_kind,
@@ -166,19 +198,33 @@ def run_picks(
         cup_name=cup_name,
         overwrite=overwrite,
     )
-    twin_cfg = TwinConfig(
-        seed=seed,
-        num_objects=num_objects,
-        level=level,
-        depth_model=depth_model,
-        calibration=CalibrationError() if calibration_error else CalibrationError.none(),
-    )
-    # models load before the twin is built: missing weights are a clear error, at once
+    # models load before the robot is built: missing weights are a clear error, at once
     seg = None if seg_cfg.name == "sim" else get_segmenter(seg_cfg)
-    robot = SimFetch(twin_cfg, cup)
-    cat = catalogue(robot)
+    if robot_kind == "ros2":
+        robot, oracle, robot_meta = _real_robot(ros_config, workspace)
+    else:
+        twin_cfg = TwinConfig(
+            seed=seed,
+            num_objects=num_objects,
+            level=level,
+            depth_model=depth_model,
+            calibration=CalibrationError() if calibration_error else CalibrationError.none(),
+        )
+        robot = oracle = SimFetch(twin_cfg, cup)
+        robot_meta = dict(
+            twin=asdict(twin_cfg),
+            sensing=sensing_record(twin_cfg.depth_model),
+            seed=seed,
+            level=level,
+            num_objects=len(robot.objects),
+            objects={
+                oid: dict(name=o.name, category=o.category, color=o.color, level=o.level)
+                for oid, o in robot.objects.items()
+            },
+        )
     if seg_cfg.name == "sim":
-        seg = get_segmenter(seg_cfg, truth=lambda: robot.last_truth, catalogue=cat)
+        cat = oracle.catalogue()
+        seg = get_segmenter(seg_cfg, truth=oracle.truth_masks, catalogue=cat)
         if not match_catalogue(parse_prompt(prompt), cat):
             names = ", ".join(sorted({o["name"] for o in cat.values()}))
             raise ConfigError(
@@ -186,7 +232,11 @@ def run_picks(
                 f"{names}); name one of them"
             )
     else:
-        first_look(robot, seg, prompt, search)  # refused here, before the log is opened
+        try:  # refused here, before the log is opened
+            first_look(robot, cup, seg, prompt, search)
+        except SimError:
+            robot.close()
+            raise
     cfg = PickConfig(
         policy=policy,
         prompt=prompt,
@@ -195,19 +245,13 @@ def run_picks(
         give_up_after=None if give_up_after == 0 else give_up_after,  # 0: never give up
     )
     meta = dict(
-        robot="sim",
+        robot=robot_kind,
+        robot_choice=robot_choice,
         policy=policy,
         policy_checkpoint="none (analytic policy)",
         prompt=prompt,
-        seed=seed,
-        level=level,
-        num_objects=len(robot.objects),
-        objects={
-            oid: dict(name=o.name, category=o.category, color=o.color, level=o.level)
-            for oid, o in robot.objects.items()
-        },
-        twin=asdict(twin_cfg),
-        sensing=sensing_record(twin_cfg.depth_model),
+        **robot_meta,
+        workspace=robot.workspace.to_dict(),
         segmenter=asdict(seg_cfg),
         pick=dict(
             policy=policy,
@@ -252,8 +296,9 @@ def run_picks(
                     err=True,
                 )
 
-        res = pick_all(robot, cup, cfg, segmenter=seg, on_attempt=on_attempt)
+        res = pick_all(robot, cup, cfg, segmenter=seg, on_attempt=on_attempt, oracle=oracle)
     finally:
+        robot.close()
         if logger is not None:
             logger.close()
             if logger.replacing:
@@ -263,17 +308,22 @@ def run_picks(
                     fg="yellow",
                     err=True,
                 )
-        if video is not None:
-            robot.stop_video()
-    return dict(
-        scene=dict(
+    scene = (
+        dict(robot="ros2", objects=None)
+        if oracle is None
+        else dict(
             seed=seed,
             level=level,
             objects=len(robot.objects),
             removed_at_drop=len(robot.removed),
             depth_model=depth_model,
             calibration_error=calibration_error,
-        ),
+        )
+    )
+    return dict(
+        robot=robot_kind,
+        robot_choice=robot_choice,
+        scene=scene,
         segmenter=seg_cfg.name,
         attempts=len(res.attempts),
         successes=res.successes,
@@ -307,7 +357,7 @@ def _summary_line(res: dict) -> str:
     rate = "n/a" if res["success_rate"] is None else f"{100 * res['success_rate']:.1f}%"
     return (
         f"{res['successes']}/{res['attempts']} attempts succeeded ({rate}); "
-        f"{res['objects_picked']}/{res['scene']['objects']} objects picked; "
+        f"{res['objects_picked']}/{res['scene']['objects'] or '?'} objects picked; "
         + (
             ("every match picked" if res.get("search") else "table clear")
             if res["cleared"]
@@ -319,7 +369,12 @@ def _summary_line(res: dict) -> str:
     )
 
 
-_ROBOT_HELP = "sim (the SAPIEN twin) | ros2 (a real Fetch)."
+_ROBOT_HELP = (
+    "auto (a Fetch answering on the ROS 2 graph, else the twin) | sim (the SAPIEN twin) | "
+    "ros2 (a Fetch over ROS 2: a real one, or `deploy twin-node`)."
+)
+_ROS_CONFIG_HELP = "ROS 2 interface names and timeouts (YAML over deploy/assets/ros2_fetch.yaml)."
+_WORKSPACE_HELP = "Where the table is for a real robot (default deploy/assets/workspace.yaml)."
 _POLICY_HELP = "analytic | baseline | dexnet."
 _LEVEL_HELP = "Object level 1, 2, 3 or mix (2, 3, mix: in a bin)."
 _ATTEMPTS_HELP = "Attempt budget (default: 2 x objects + 3; 0: no attempt, nothing moves)."
@@ -360,7 +415,9 @@ def _pick_cli(name: str, search: bool, prompt_option, doc: str) -> None:
 
     def command(
         prompt: str = prompt_option,
-        robot: str = typer.Option("sim", help=_ROBOT_HELP),
+        robot: str = typer.Option("auto", help=_ROBOT_HELP),
+        ros_config: Path = typer.Option(None, help=_ROS_CONFIG_HELP),
+        workspace: Path = typer.Option(None, help=_WORKSPACE_HELP),
         policy: str = typer.Option("analytic", help=_POLICY_HELP),
         segmenter: str = typer.Option(None, help=_SEGMENTER_HELP),
         weights: str = typer.Option(None, help=_WEIGHTS_HELP),
@@ -387,6 +444,8 @@ def _pick_cli(name: str, search: bool, prompt_option, doc: str) -> None:
             verbose,
             prompt=prompt,
             robot_kind=robot,
+            ros_config=ros_config,
+            workspace=workspace,
             policy=policy,
             segmenter=segmenter,
             weights=weights,
@@ -488,6 +547,88 @@ def replay(
     print(json.dumps(res)) if as_json else typer.echo(format_replay(res))
     if not res["intact"]:
         raise typer.Exit(1)
+
+
+@app.command("twin-node")
+def twin_node(
+    scene: int = typer.Option(0, min=0, help="Twin scene seed."),
+    num_objects: int = typer.Option(
+        10, min=1, max=MAX_OBJECTS, help="Objects dropped into the twin scene."
+    ),
+    level: str = typer.Option("1", help=_LEVEL_HELP),
+    depth_model: str = typer.Option("carmine", help=_DEPTH_HELP),
+    calibration_error: bool = typer.Option(True, help=_CALIB_HELP),
+    cup: str = typer.Option("bellows_15mm", help="Cup preset or YAML file."),
+    ros_config: Path = typer.Option(
+        None, help="Interface names: a YAML over deploy/assets/ros2_fetch.yaml."
+    ),
+    node_name: str = typer.Option("fetch_twin", help="The node's name on the graph."),
+    camera_hz: float = typer.Option(
+        5.0, min=0, help="Head-camera frames per simulated second (0: no camera)."
+    ),
+    real_time_factor: float = typer.Option(
+        1.0, min=0, help="Simulated s per wall-clock s (0: as fast as it goes)."
+    ),
+    stamps: str = typer.Option(
+        "sim", help="Header stamps: sim (sim time, on /clock) | wall (the system clock at send)."
+    ),
+    record_frames: Path = typer.Option(
+        None, help="Write each published camera frame (the twin's own data) here as .npz."
+    ),
+    fault_camera_paused: bool = typer.Option(
+        False, "--fault-camera-paused", help="Fault: the head camera publishes nothing."
+    ),
+    fault_abort_after: float = typer.Option(
+        -1.0, help="Fault: abort every trajectory goal this many s after it starts (-1: off)."
+    ),
+    as_json: bool = typer.Option(
+        False, "--json", help="Print one JSON object on stdout once the node serves."
+    ),
+    verbose: bool = typer.Option(False, "--verbose", "-v"),
+) -> None:
+    """Serve the twin on a ROS 2 graph with a real Fetch's interfaces, until Ctrl-C or
+    SIGTERM (needs scripts/setup_ros.sh; set ROS_DOMAIN_ID and, for a machine of your own,
+    ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST)."""
+    _setup_logging(verbose)
+    if not verbose:
+        logging.getLogger("deploy.twin_node").setLevel(logging.INFO)
+    from deploy.sim_fetch import CalibrationError, TwinConfig
+    from deploy.twin_node import TwinNodeConfig, serve_twin
+
+    if level not in LEVELS:
+        _fail(ConfigError(f"--level {level!r}: choose one of {', '.join(LEVELS)}"))
+    twin_cfg = TwinConfig(
+        seed=scene,
+        num_objects=num_objects,
+        level=level,
+        depth_model=depth_model,
+        calibration=CalibrationError() if calibration_error else CalibrationError.none(),
+    )
+    node_cfg = TwinNodeConfig(
+        node_name=node_name,
+        camera_hz=camera_hz,
+        real_time_factor=real_time_factor,
+        stamps=stamps,
+        record_dir=record_frames,
+        fault_camera_paused=fault_camera_paused,
+        fault_abort_after_s=fault_abort_after,
+    )
+
+    def ready(info: dict) -> None:
+        if as_json:
+            print(json.dumps(info), flush=True)
+        else:
+            typer.secho(
+                f"twin node {info['node']} serving on ROS_DOMAIN_ID {info['domain_id']} "
+                "(Ctrl-C to stop)",
+                err=True,
+                fg="cyan",
+            )
+
+    try:
+        serve_twin(twin_cfg, node_cfg, ros_config, cup, on_ready=ready)
+    except SimError as e:
+        _fail(e)
 
 
 def main() -> None:

@@ -16,26 +16,19 @@ import xml.etree.ElementTree as ET
 from dataclasses import dataclass
 from pathlib import Path
 
+from deploy.robot.description import load_description
 from sim.files import atomic_write_text
 from sim.paths import cache_dir
 from sim.suction.cup import CupSpec
 
 FLANGE_X = 0.04  #: m, wrist_roll_link origin to the tool flange along +x
-TIP_LINK = "suction_tip_link"
-CUP_LINK = "suction_cup_link"
-TOOL_LINK = "gripper_link"
-CAMERA_FRAME = "head_camera_rgb_optical_frame"
-ARM_JOINTS = [
-    "torso_lift_joint",
-    "shoulder_pan_joint",
-    "shoulder_lift_joint",
-    "upperarm_roll_joint",
-    "elbow_flex_joint",
-    "forearm_roll_joint",
-    "wrist_flex_joint",
-    "wrist_roll_joint",
-]
-HEAD_JOINTS = ["head_pan_joint", "head_tilt_joint"]
+FETCH = load_description()  #: the suction Fetch (deploy/assets/fetch_suction.yaml)
+TIP_LINK = FETCH.frames.tip
+CUP_LINK = FETCH.frames.cup
+TOOL_LINK = FETCH.frames.tool
+CAMERA_FRAME = FETCH.frames.camera
+ARM_JOINTS = list(FETCH.arm_joints)
+HEAD_JOINTS = list(FETCH.head_joints)
 _DROP_LINKS = {
     "root",
     "root_arm_1_link_1",

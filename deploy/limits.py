@@ -1,27 +1,21 @@
-"""Joint, velocity, acceleration and jerk limits, and the check that refuses trajectories
-breaking them before anything moves."""
+"""Joint, velocity, acceleration and jerk limits, and the one check that refuses
+trajectories breaking them before anything moves: every robot's ``execute`` (the twin's
+and the ROS 2 adapter's) calls :func:`check_trajectory`, so a real robot refuses exactly
+what the twin refuses. The limits come from the robot description
+(:meth:`deploy.robot.description.RobotDescription.limits`)."""
 
 from __future__ import annotations
 
-import xml.etree.ElementTree as ET
 from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
-import yaml
 
 from deploy.types import JointTrajectory
 from sim.errors import SimError
 
-DEFAULT_LIMITS = Path(__file__).parent / "assets" / "fetch_limits.yaml"
-
 
 class LimitError(SimError):
     """A trajectory breaks a joint, velocity, acceleration or jerk limit."""
-
-
-#: rad a continuous joint may be beyond +-pi in a checked trajectory (tracking overshoot)
-CONTINUOUS_SLACK = 0.25
 
 
 @dataclass(frozen=True)
@@ -34,9 +28,10 @@ class RobotLimits:
     jerk: np.ndarray
     hard_velocity: np.ndarray  #: (n,) URDF limits, what the check enforces
     #: (n,) bool: continuous joints. They have no position limit; planning keeps them in
-    #: [-pi, pi] (``bounds``) while the check allows CONTINUOUS_SLACK beyond, so a joint that
+    #: [-pi, pi] (``bounds``) while the check allows the description's ``continuous_slack`` beyond, so a joint that
     #: tracked a little past pi is not locked out of every later trajectory
     continuous: np.ndarray | None = None
+    start_tolerance: float = 0.05  #: a trajectory's first point may be this far from the state
 
     @property
     def bounds(self) -> np.ndarray:
@@ -47,53 +42,34 @@ class RobotLimits:
         return b
 
 
-def load_limits(urdf: Path, names: list[str], yaml_path: Path | None = None) -> RobotLimits:
-    """Limits of joints ``names`` from the URDF and the YAML (acceleration, jerk, scaling)."""
-    cfg = yaml.safe_load(Path(yaml_path or DEFAULT_LIMITS).read_text())
-    joints = {j.get("name"): j for j in ET.parse(urdf).getroot().iter("joint")}
-    lo, hi, vel, acc, jerk, cont = [], [], [], [], [], []
-    for n in names:
-        if n not in joints:
-            raise LimitError(f"joint {n} is not in {urdf}")
-        j = joints[n]
-        lim = j.find("limit")
-        cont.append(j.get("type") == "continuous" or lim is None or lim.get("lower") is None)
-        if cont[-1]:
-            lo.append(-np.pi - CONTINUOUS_SLACK)
-            hi.append(np.pi + CONTINUOUS_SLACK)
-        else:
-            lo.append(float(lim.get("lower")))
-            hi.append(float(lim.get("upper")))
-        if n in (cfg.get("position") or {}):
-            lo[-1], hi[-1] = (float(v) for v in cfg["position"][n])
-        vel.append(float(lim.get("velocity")) if lim is not None else 1.0)
-        try:
-            acc.append(float(cfg["acceleration"][n]))
-            jerk.append(float(cfg["jerk"][n]))
-        except KeyError as e:
-            raise LimitError(
-                f"{yaml_path or DEFAULT_LIMITS}: no acceleration/jerk limit for {e}"
-            ) from e
-    vel = np.array(vel)
-    return RobotLimits(
-        tuple(names),
-        np.array(lo),
-        np.array(hi),
-        vel * float(cfg.get("velocity_scale", 1.0)),
-        np.array(acc),
-        np.array(jerk),
-        vel,
-        np.array(cont, bool),
-    )
-
-
-def check_trajectory(traj: JointTrajectory, limits: RobotLimits, tol: float = 1e-3) -> None:
-    """Raise :class:`LimitError` naming the first joint, sample and limit a trajectory breaks."""
+def check_trajectory(
+    traj: JointTrajectory,
+    limits: RobotLimits,
+    start: np.ndarray | None = None,
+    tol: float = 1e-3,
+) -> None:
+    """Raise :class:`LimitError` naming the first joint, sample and limit a trajectory
+    breaks: its joints, finite values, strictly increasing times, position, velocity,
+    acceleration and jerk limits, and (with ``start``, the current joint positions in the
+    same order) a first point within ``limits.start_tolerance`` of the current state."""
     if list(traj.joint_names) != list(limits.names):
         raise LimitError(f"trajectory joints {traj.joint_names} are not {list(limits.names)}")
+    if len(traj) == 0:
+        raise LimitError("refused: the trajectory has no points")
     p, v, a = traj.positions, traj.velocities, traj.accelerations
-    if not (np.all(np.isfinite(p)) and np.all(np.isfinite(v)) and np.all(np.isfinite(a))):
-        raise LimitError("trajectory has non-finite values")
+    if not all(np.all(np.isfinite(x)) for x in (traj.times, p, v, a)):
+        raise LimitError("refused: the trajectory has non-finite values")
+    if traj.times[0] < 0 or np.any(np.diff(traj.times) <= 0):
+        raise LimitError("refused: trajectory times must start at >= 0 s and strictly increase")
+    if start is not None:
+        gap = np.abs(p[0] - np.asarray(start, float))
+        if gap.max() > limits.start_tolerance:
+            i = int(gap.argmax())
+            raise LimitError(
+                f"refused: the trajectory starts {gap[i]:.4f} from the current "
+                f"{limits.names[i]} (tolerance {limits.start_tolerance}): plan from the "
+                "current joint state; nothing was moved"
+            )
     checks = [
         ("position below the lower limit", p < limits.lower - tol, p, limits.lower),
         ("position above the upper limit", p > limits.upper + tol, p, limits.upper),

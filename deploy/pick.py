@@ -22,8 +22,17 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from deploy.planner import CollisionScene, PickPlan, PlanConfig, Planner
-from deploy.types import AttemptRecord, JointTrajectory, RobotObservation, VacuumEvent
+from deploy.planner import CollisionScene, PickPlan, PlanConfig, Planner, make_planner
+from deploy.types import (
+    AttemptRecord,
+    ExecResult,
+    JointTrajectory,
+    Robot,
+    RobotObservation,
+    TwinOracle,
+    VacuumEvent,
+    empty_trajectory,
+)
 from policy.layer import LayerConfig, predict
 from policy.observation import ObservationError, normals_from_depth
 from policy.policies import get_policy
@@ -80,11 +89,6 @@ class RunResult:
     @property
     def successes(self) -> int:
         return sum(a.success for a in self.attempts)
-
-
-def workspace_crop(robot) -> np.ndarray:
-    h = robot.cfg.table_half
-    return np.array([[-h, -h, -0.01], [h, h, 0.6]])
 
 
 def self_filter(obs: RobotObservation, planner: Planner, margin: float = 0.02) -> np.ndarray:
@@ -154,16 +158,21 @@ class LoopMemory:
 
 
 def pick_all(
-    robot,
+    robot: Robot,
     cup: CupSpec,
     cfg: PickConfig = PickConfig(),
     segmenter: Segmenter | None = None,
     on_attempt: Callable[[AttemptRecord], None] | None = None,
+    oracle: TwinOracle | None = None,
 ) -> RunResult:
     """Repeat attempts until no target is visible or the attempts run out.
 
     ``segmenter`` defaults to ``geometric``. :class:`NoMatchError` when the first frame
-    holds nothing the prompt names and ``cfg.search`` is off."""
+    holds nothing the prompt names and ``cfg.search`` is off. ``oracle`` (the twin's
+    truth, never used to pick) credits attempts to true objects, checks that a held
+    object rose, and says what is left on the table; without one (a real robot) the run
+    is cleared when no target is visible any more, and the attempt budget counts the
+    first frame's instances."""
     from policy.segmentation import SegmenterConfig, get_segmenter
     from policy.segmentation.prompt import parse_prompt
 
@@ -171,17 +180,22 @@ def pick_all(
     parse_prompt(cfg.prompt)  # a prompt that names nothing is refused before any motion
     segmenter = segmenter or get_segmenter(SegmenterConfig("geometric"))
     policy = get_policy(cfg.policy)
-    planner = Planner(robot.kinematics, robot.limits, cfg.plan)
-    crop = workspace_crop(robot)
-    total = len(robot.objects)
-    max_attempts = 2 * total + 3 if cfg.max_attempts is None else cfg.max_attempts
+    planner = make_planner(robot.workspace, cup, cfg.plan, robot.description)
+    crop = robot.workspace.crop
+    max_attempts = cfg.max_attempts
+    if max_attempts is None and oracle is not None:
+        max_attempts = 2 * len(oracle.catalogue()) + 3
     attempts: list[AttemptRecord] = []
     memory = LoopMemory()
     cleared = False
     stopped_reason = ""
     given_up: set[int] = set()
-    while len(attempts) < max_attempts:
-        rec = attempt(robot, cup, cfg, policy, planner, segmenter, crop, len(attempts), memory)
+    while max_attempts is None or len(attempts) < max_attempts:
+        rec = attempt(
+            robot, cup, cfg, policy, planner, segmenter, crop, len(attempts), memory, oracle
+        )
+        if max_attempts is None:  # a real robot: 2 x the instances of the first frame + 3
+            max_attempts = 2 * len(memory.seen) + 3
         if rec is None:  # nothing (left) to pick
             if not attempts and not memory.picked_targets and not cfg.search:
                 raise NoMatchError(no_match_message(cfg.prompt, len(memory.seen)))
@@ -206,9 +220,10 @@ def pick_all(
             on_attempt(rec)
     else:
         stopped_reason = f"attempt budget of {max_attempts} used up"
-    targets = _true_targets(robot, cfg.prompt)
-    remaining = [o for o in robot.on_table() if o in targets] if hasattr(robot, "on_table") else []
-    if hasattr(robot, "on_table"):
+    remaining: list[int] = []
+    if oracle is not None:
+        targets = _true_targets(oracle, cfg.prompt)
+        remaining = [o for o in oracle.on_table() if o in targets]
         cleared = not remaining
     if cleared and stopped_reason.startswith("attempt budget"):
         stopped_reason = ""  # the last attempt cleared the table
@@ -222,12 +237,14 @@ def pick_all(
     )
 
 
-def first_look(robot, segmenter: Segmenter, prompt: str, search: bool) -> list[Instance]:
+def first_look(
+    robot: Robot, cup: CupSpec, segmenter: Segmenter, prompt: str, search: bool
+) -> list[Instance]:
     """Observe once before a run starts (and before its log is opened): the instances the
     prompt names; :class:`NoMatchError` when there are none and the run would not search."""
-    planner = Planner(robot.kinematics, robot.limits, PlanConfig())
+    planner = make_planner(robot.workspace, cup, description=robot.description)
     obs = robot.observe()
-    depth = workspace_depth(self_filter(obs, planner), obs, workspace_crop(robot))
+    depth = workspace_depth(self_filter(obs, planner), obs, robot.workspace.crop)
     found = segmenter.segment(obs.rgb, depth, obs.K, prompt)
     if not found and not search:
         seen = segmenter.segment(obs.rgb, depth, obs.K, "all objects")
@@ -242,19 +259,11 @@ def no_match_message(prompt: str, n_seen: int) -> str:
     )
 
 
-def _true_targets(robot, prompt: str) -> set[int]:
+def _true_targets(oracle: TwinOracle, prompt: str) -> set[int]:
     """The twin's objects the prompt names (its catalogue; for reports, never for picking)."""
     from policy.segmentation.prompt import match_catalogue, parse_prompt
 
-    return match_catalogue(parse_prompt(prompt), catalogue(robot))
-
-
-def catalogue(robot) -> dict[int, dict]:
-    """The twin's objects as a segmentation catalogue: id -> {name, color, category}."""
-    return {
-        oid: dict(name=o.name, color=o.color, category=o.category)
-        for oid, o in getattr(robot, "objects", {}).items()
-    }
+    return match_catalogue(parse_prompt(prompt), oracle.catalogue())
 
 
 def workspace_depth(depth: np.ndarray, obs: RobotObservation, crop: np.ndarray) -> np.ndarray:
@@ -288,11 +297,6 @@ def credited_object(truth: np.ndarray | None, labels: np.ndarray, iid: int) -> i
         return -1
     ids, counts = np.unique(under, return_counts=True)
     return int(ids[np.argmax(counts)])
-
-
-def _empty_traj(names) -> JointTrajectory:
-    z = np.zeros((0, len(names)))
-    return JointTrajectory(list(names), np.zeros(0), z, z, z)
 
 
 def loads(points: np.ndarray, instance: np.ndarray, voxel: float = 0.005) -> dict[int, int]:
@@ -370,15 +374,24 @@ def order_for_picking(
 
 
 def attempt(
-    robot, cup, cfg, policy, planner, segmenter, crop, index, memory: LoopMemory | None = None
+    robot: Robot,
+    cup,
+    cfg,
+    policy,
+    planner,
+    segmenter,
+    crop,
+    index,
+    memory: LoopMemory | None = None,
+    oracle: TwinOracle | None = None,
 ) -> AttemptRecord | None:
     """One attempt; None when no target instance is visible any more."""
     memory = memory if memory is not None else LoopMemory()
     timings: dict[str, float] = {}
     t = time.perf_counter()
-    stamp = int(time.time() * 1e9)
+    stamp = int(round(robot.now() * 1e9))
     obs = robot.observe()
-    tf = robot.tf() if hasattr(robot, "tf") else {}
+    tf = robot.tf()
     timings["observe"] = time.perf_counter() - t
     t = time.perf_counter()
     arm_free = self_filter(obs, planner)
@@ -441,10 +454,10 @@ def attempt(
         plan, chosen, why = plan_first(
             planner,
             q_now,
-            robot.home,
+            np.array(robot.workspace.home),
             grasps,
             scene,
-            np.array(robot.cfg.drop_xyz),
+            np.array(robot.workspace.drop_xyz),
             cfg.top_k,
             cfg.per_object,
             held,
@@ -474,71 +487,89 @@ def attempt(
     timings["plan_chosen"] = plan.seconds
     for name, seg in plan.segments.items():  # planned segment durations (replay splits by them)
         timings[f"seg_{name}"] = seg.duration
-    oid = credited_object(obs.seg, labels, int(grasps.object_id[chosen]))
-    if hasattr(robot, "video_marker"):
-        robot.video_marker = (grasps.position[chosen], grasps.rotation[chosen][:, 0])
-    t_start = float(getattr(robot, "sim_time", 0.0))
+    iid = int(grasps.object_id[chosen])
+    oid = iid if oracle is None else credited_object(oracle.truth_masks(), labels, iid)
+    if oracle is not None:
+        oracle.mark_grasp(grasps.position[chosen], grasps.rotation[chosen][:, 0])
+    t_start = robot.now()
     t = time.perf_counter()
-    n_vac = len(getattr(robot, "vacuum_log", []))
-    executed, success, reason = [], False, "ok"
-    ex = robot.execute(plan.segments["transit"])
-    executed.append(ex.executed)
-    if not ex.completed:
-        reason = f"transit: {ex.reason}"
-    else:
-        robot.set_vacuum(True)
-        ex = robot.execute(plan.segments["approach"])
-        executed.append(ex.executed)
-        if not robot.vacuum_sealed() and hasattr(robot, "wait"):
-            robot.wait(0.3)  # let the vacuum build up on the surface
-        sealed = robot.vacuum_sealed()
-        start_z = _object_z(robot, oid)
-        ex2 = robot.execute(plan.segments["lift"])
-        executed.append(ex2.executed)
-        if not sealed:
-            reason = "no seal"
-        elif not robot.vacuum_sealed():
-            reason = "seal broke during the lift"
-        elif start_z is not None and _object_z(robot, oid) - start_z < cfg.lift_check:
-            reason = "object did not rise"
-        else:
-            ex3 = robot.execute(plan.segments["place"])
-            executed.append(ex3.executed)
-            held = robot.vacuum_sealed()
-            robot.set_vacuum(False)
-            if not held:
-                reason = "dropped on the way to the box"
-            else:
-                success = True
-        if robot.vacuum_on if hasattr(robot, "vacuum_on") else True:
-            robot.set_vacuum(False)
-        back = planner.segment(robot.joint_positions(), robot.home)
-        executed.append(robot.execute(back).executed)
+    outcome = execute_pick(robot, plan.segments, planner, cfg.lift_check, oracle, oid)
     timings["execute"] = time.perf_counter() - t
     planned = JointTrajectory.concat(list(plan.segments.values()))
-    executed_all = (
-        JointTrajectory.concat([e for e in executed if len(e)])
-        if any(len(e) for e in executed)
-        else _empty_traj(robot.joint_names)
-    )
-    vac = [
-        VacuumEvent(e.t - t_start, e.on, e.sealed) for e in getattr(robot, "vacuum_log", [])[n_vac:]
-    ]
-    obj = robot.objects.get(oid) if hasattr(robot, "objects") else None
+    moved = [e for e in outcome.executed if len(e)]
+    executed_all = JointTrajectory.concat(moved) if moved else empty_trajectory(robot.joint_names)
+    vac = [VacuumEvent(e.t - t_start, e.on, e.sealed) for e in robot.vacuum_events(t_start)]
     return AttemptRecord(
         chosen=chosen,
         planned=planned,
         executed=executed_all,
         vacuum=vac,
-        success=success,
-        reason=reason,
+        success=outcome.success,
+        reason=outcome.reason,
         object_id=oid,
-        object_name=obj.name if obj else "",
-        level=str(robot.cfg.level) if hasattr(robot, "cfg") else "",
-        scene=f"seed {robot.cfg.seed}" if hasattr(robot, "cfg") else "",
+        object_name="" if oracle is None else oracle.object_name(oid),
+        level="" if oracle is None else oracle.level,
+        scene="" if oracle is None else oracle.scene,
         timings=timings,
         **base,
     )
+
+
+@dataclass
+class PickOutcome:
+    executed: list[JointTrajectory]  #: what each executed segment measured
+    success: bool
+    reason: str  #: "ok" or why not
+
+
+def execute_pick(
+    robot: Robot,
+    segments: dict[str, JointTrajectory],
+    planner: Planner,
+    lift_check: float = 0.05,
+    oracle: TwinOracle | None = None,
+    object_id: int = -1,
+) -> PickOutcome:
+    """The one execute sequence of a planned pick (the loop's and ``deploy replay
+    --execute``'s): transit, vacuum on, approach, a moment for the vacuum to build up,
+    lift, check the seal (and with ``oracle`` that the object rose ``lift_check`` m),
+    carry to the drop point, release, and back home from wherever the arm stopped."""
+    executed: list[JointTrajectory] = []
+
+    def run(name: str) -> ExecResult:
+        ex = robot.execute(segments[name])
+        executed.append(ex.executed)
+        return ex
+
+    ex = run("transit")
+    if not ex.completed:
+        return PickOutcome(executed, False, f"transit: {ex.reason}")
+    success, reason = False, "ok"
+    robot.set_vacuum(True)
+    run("approach")
+    if not robot.vacuum_sealed():
+        robot.wait(0.3)  # let the vacuum build up on the surface
+    sealed = robot.vacuum_sealed()
+    start_z = None if oracle is None else oracle.object_z(object_id)
+    run("lift")
+    if not sealed:
+        reason = "no seal"
+    elif not robot.vacuum_sealed():
+        reason = "seal broke during the lift"
+    elif start_z is not None and oracle.object_z(object_id) - start_z < lift_check:
+        reason = "object did not rise"
+    else:
+        run("place")
+        held = robot.vacuum_sealed()
+        robot.set_vacuum(False)
+        if not held:
+            reason = "dropped on the way to the box"
+        else:
+            success = True
+    robot.set_vacuum(False)
+    back = planner.segment(robot.joint_positions(), np.array(robot.workspace.home))
+    executed.append(robot.execute(back).executed)
+    return PickOutcome(executed, success, reason)
 
 
 def _not_moved(reason: str, timings: dict, base: dict) -> AttemptRecord:
@@ -595,12 +626,3 @@ def plan_first(
             return res, i, why
         why.append(res.reason)
     return None, -1, why
-
-
-def _object_z(robot, oid: int) -> float | None:
-    """The twin's true height of object ``oid`` (None on a real robot, or where the chosen
-    instance covers no true object: a fragment of something else)."""
-    if hasattr(robot, "object_positions"):
-        p = robot.object_positions().get(oid)
-        return None if p is None else float(p[2])
-    return None

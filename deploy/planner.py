@@ -21,21 +21,17 @@ import numpy as np
 from ruckig import InputParameter, Result, Ruckig, Trajectory
 from scipy.spatial import cKDTree
 
+from deploy.fetch_model import FETCH
 from deploy.kinematics import FetchKinematics
 from deploy.limits import RobotLimits
+from deploy.robot.description import RobotDescription
+from deploy.robot.workspace import Workspace
 from deploy.types import JointTrajectory
+from sim.suction.cup import CupSpec
 
-#: link -> (sphere offsets along the link's x axis (m), radius (m)); a coarse Fetch arm
-#: model for collision checks against the cloud (links' origins sit on the joint axes)
-ARM_SPHERES = {
-    "shoulder_lift_link": ([0.05, 0.12, 0.19], 0.065),
-    "upperarm_roll_link": ([0.0, 0.07, 0.13], 0.06),
-    "elbow_flex_link": ([0.05, 0.12, 0.19], 0.06),
-    "forearm_roll_link": ([0.0, 0.06, 0.12], 0.055),
-    "wrist_flex_link": ([0.03, 0.09], 0.05),
-    "wrist_roll_link": ([0.0], 0.045),
-    "gripper_link": ([0.02, 0.05, 0.08, 0.11], 0.022),
-}
+#: link -> (sphere offsets along the link's x axis (m), radius (m)): the description's
+#: coarse arm model for collision checks against the cloud
+ARM_SPHERES = FETCH.collision_spheres
 
 
 @dataclass(frozen=True)
@@ -52,8 +48,6 @@ class PlanConfig:
     carry: float = 0.4  #: velocity scale while carrying the object to the drop box
     dt: float = 1.0 / 60.0  #: s between trajectory samples
     clearance: float = 0.01  #: m between arm spheres and cloud points
-    table_z: float = 0.0  #: height of the support surface (m)
-    table_half: float = 0.40  #: m, half size of the (square, centred) support surface
     carry_raise: tuple[float, ...] = (0.0, 0.15, 0.30)  #: m raised above the lift before
     #: the carry, tried in turn until the carried object clears the scene
     ik_seeds: int = 48
@@ -126,8 +120,18 @@ class PlanFailure:
 
 
 class Planner:
-    def __init__(self, kin: FetchKinematics, limits: RobotLimits, cfg: PlanConfig = PlanConfig()):
+    """Plans in the workspace's table frame: the support surface is its z = 0 plane,
+    ``workspace.table_half`` m square."""
+
+    def __init__(
+        self,
+        kin: FetchKinematics,
+        limits: RobotLimits,
+        cfg: PlanConfig = PlanConfig(),
+        workspace: Workspace = Workspace(),
+    ):
         self.kin, self.limits, self.cfg = kin, limits, cfg
+        self.table_half = workspace.table_half
         self.otg = Ruckig(8)
         rng = np.random.default_rng(cfg.seed)
         b = limits.bounds
@@ -177,7 +181,8 @@ class Planner:
         if res not in (Result.Working, Result.Finished):
             raise RuntimeError(f"ruckig could not plan the segment: {res}")
         n = max(2, int(np.ceil(traj.duration / self.cfg.dt)) + 1)
-        ts = np.linspace(0.0, traj.duration, n)
+        # a move of no length is a hold of one sample step: times always strictly increase
+        ts = np.linspace(0.0, max(traj.duration, self.cfg.dt), n)
         p, v, a = np.zeros((n, 8)), np.zeros((n, 8)), np.zeros((n, 8))
         for i, t in enumerate(ts):
             p[i], v[i], a[i] = traj.at_time(float(t))
@@ -236,10 +241,10 @@ class Planner:
         )
         c, r = c[:, keep], r[:, keep]
         kept_names = [n for n, k in zip(names, keep, strict=True) if k]
-        # sphere vs the table slab (|x|, |y| < table_half, z in [table_z - 0.04, table_z])
-        h = self.cfg.table_half
-        lo = np.array([-h, -h, self.cfg.table_z - 0.04])
-        hi = np.array([h, h, self.cfg.table_z])
+        # sphere vs the table slab (|x|, |y| < table_half, z in [-0.04, 0])
+        h = self.table_half
+        lo = np.array([-h, -h, -0.04])
+        hi = np.array([h, h, 0.0])
         closest = np.clip(c, lo, hi)
         below = np.linalg.norm(c - closest, axis=-1) < r - 0.002
         if below.any():
@@ -268,9 +273,9 @@ class Planner:
         pts = (
             np.einsum("sij,nj->sni", tips[:, :3, :3], held_local) + tips[:, None, :3, 3]
         ).reshape(-1, 3)
-        h = self.cfg.table_half
+        h = self.table_half
         on_table = (np.abs(pts[:, 0]) < h) & (np.abs(pts[:, 1]) < h)
-        if np.any(on_table & (pts[:, 2] < self.cfg.table_z - 0.005)):
+        if np.any(on_table & (pts[:, 2] < -0.005)):
             return "the carried object would hit the table"
         if scene is not None:
             hit = scene.hits(pts, np.full(len(pts), self.cfg.clearance), exclude_instance=target)
@@ -397,3 +402,17 @@ class Planner:
         t_ik, t_rk = self._ik_s - ik0, self._ruckig_s - rk0
         key = dict(pre=q_pre, contact=approach[-1], lift=lift[-1], drop=q_drop)
         return PickPlan(segs, key, time.perf_counter() - t0, t_ik, t_rk)
+
+
+def make_planner(
+    workspace: Workspace,
+    cup: CupSpec,
+    cfg: PlanConfig = PlanConfig(),
+    description: RobotDescription = FETCH,
+) -> Planner:
+    """The planner of the suction Fetch with ``cup`` standing where ``workspace`` says."""
+    from deploy.fetch_model import suction_fetch
+
+    limits = description.limits()
+    kin = FetchKinematics(suction_fetch(cup), workspace.base_pose, limits.bounds)
+    return Planner(kin, limits, cfg, workspace)

@@ -63,20 +63,11 @@ def replay_log(path, execute: bool = False, top: int = 5) -> dict:
     planner = None
     crop = None
     if "twin" in meta:
-        from deploy.fetch_model import ARM_JOINTS, suction_fetch
-        from deploy.kinematics import FetchKinematics
-        from deploy.limits import load_limits
-        from deploy.planner import Planner
-        from sim.transforms import pose_to_matrix
+        from deploy.planner import make_planner
 
-        tcfg = meta["twin"]
-        model = suction_fetch(cup)
-        limits = load_limits(model.urdf, ARM_JOINTS)
-        bx, by = tcfg["base_xy"]
-        base = pose_to_matrix(np.array([1.0, 0, 0, 0]), np.array([bx, by, -tcfg["table_height"]]))
-        planner = Planner(FetchKinematics(model, base, limits.bounds), limits)
-        h = tcfg["table_half"]
-        crop = np.array([[-h, -h, -0.01], [h, h, 0.6]])
+        ws = logged_workspace(meta, path)
+        planner = make_planner(ws, cup)
+        crop = ws.crop
     if execute:
         if "twin" not in meta:
             raise SimError(
@@ -143,7 +134,7 @@ def replay_log(path, execute: bool = False, top: int = 5) -> dict:
         if not rec.success and rec.chosen >= 0:
             memory.failures.append((rec.candidate_positions[rec.chosen].copy(), rec.object_id))
         if twin is not None and rec.planned is not None:
-            row["replayed_success"] = _re_execute(twin, rec)
+            row["replayed_success"] = _re_execute(twin, planner, rec)
         rows.append(row)
     n_same = sum(r.get("same_ranking", False) for r in rows)
     return dict(
@@ -169,30 +160,32 @@ def same_top(objs_a, pos_a, objs_b, pos_b, top: int, atol: float = 1e-4) -> bool
     )
 
 
-def _re_execute(twin, rec) -> bool | None:
+def _re_execute(twin, planner, rec) -> bool | None:
+    """The logged plan executed again on a fresh twin of the run, by the loop's own
+    sequence (:func:`deploy.pick.execute_pick`)."""
+    from deploy.pick import execute_pick
+
     segs = _split(rec.planned, rec.timings)
     if not segs:
         return None
-    ex = twin.execute(segs["transit"])
-    if not ex.completed:
-        return False
-    twin.set_vacuum(True)
-    twin.execute(segs["approach"])
-    twin.execute(segs["lift"])
-    ok = False
-    if twin.vacuum_sealed():
-        twin.execute(segs["place"])
-        ok = twin.vacuum_sealed()
-    twin.set_vacuum(False)
-    back = _segment_home(twin)
-    twin.execute(back)
-    return ok
+    return execute_pick(twin, segs, planner, oracle=twin, object_id=rec.object_id).success
 
 
-def _segment_home(twin):
-    from deploy.planner import Planner
+def logged_workspace(meta: dict, path):
+    """The run's workspace: logged whole since the robot-boundary change; older twin logs
+    give its base, table and drop point in the twin config (and the rest pose is the
+    twin's, as planned then)."""
+    from deploy.robot.workspace import Workspace
 
-    return Planner(twin.kinematics, twin.limits).segment(twin.joint_positions(), twin.home)
+    if "workspace" in meta:
+        return Workspace.from_dict(meta["workspace"], f"{path}: workspace")
+    t = meta["twin"]
+    bx, by = t["base_xy"]
+    return Workspace(
+        base_xyz=(bx, by, -t["table_height"]),
+        table_half=t["table_half"],
+        drop_xyz=tuple(t["drop_xyz"]),
+    )
 
 
 def format_replay(res: dict) -> str:

@@ -513,8 +513,38 @@ def from_point_cloud2(msg: Any) -> tuple[np.ndarray, np.ndarray | None]:
 # ----------------------------------------------------------------------------- trajectories
 
 
+def drop_repeated_times(traj: JointTrajectory) -> JointTrajectory:
+    """``traj`` without the samples whose time, to the nanosecond a Duration holds, is not
+    later than the sample kept before them (the first sample at each time is kept).
+
+    A joint_trajectory_controller rejects a trajectory whose ``time_from_start`` does not
+    increase strictly; a sample repeated at the same time (e.g. where segments were joined)
+    carries nothing a controller could follow. Decreasing times are an error, not a
+    repetition: ValueError.
+    """
+    ns = np.round(np.asarray(traj.times, dtype=float) * 1e9).astype(np.int64)
+    if len(ns) > 1 and np.any(np.diff(ns) < 0):
+        raise ValueError("trajectory times must not decrease")
+    keep = np.ones(len(ns), dtype=bool)
+    # times do not decrease: a sample later than its predecessor is later than all kept ones
+    keep[1:] = np.diff(ns) > 0
+    if keep.all():
+        return traj
+    return JointTrajectory(
+        list(traj.joint_names),
+        np.asarray(traj.times)[keep],
+        np.asarray(traj.positions)[keep],
+        np.asarray(traj.velocities)[keep],
+        np.asarray(traj.accelerations)[keep],
+    )
+
+
 def to_ros_joint_trajectory(traj: JointTrajectory, stamp_ns: int = 0, frame_id: str = "") -> Any:
-    """trajectory_msgs/JointTrajectory (a zero stamp means "start now" to controllers)."""
+    """trajectory_msgs/JointTrajectory (a zero stamp means "start now" to controllers).
+
+    Times are copied as they are (they must not decrease); pass the trajectory through
+    :func:`drop_repeated_times` first where a controller or a log needs them strictly
+    increasing."""
     n, t = len(traj.joint_names), len(traj.times)
     for label in ("positions", "velocities", "accelerations"):
         a = np.asarray(getattr(traj, label))

@@ -29,13 +29,21 @@ import trimesh
 from deploy.fetch_model import (
     ARM_JOINTS,
     CAMERA_FRAME,
+    FETCH,
     HEAD_JOINTS,
     TIP_LINK,
     suction_fetch,
 )
 from deploy.kinematics import FetchKinematics
-from deploy.limits import LimitError, RobotLimits, check_trajectory, load_limits
-from deploy.types import ExecResult, JointTrajectory, RobotObservation, VacuumEvent
+from deploy.limits import LimitError, RobotLimits, check_trajectory
+from deploy.robot.workspace import Workspace
+from deploy.types import (
+    ExecResult,
+    JointTrajectory,
+    RobotObservation,
+    VacuumEvent,
+    empty_trajectory,
+)
 from sim.camera import CARMINE_109, CameraIntrinsics, Renderer
 from sim.clutter import ClutterConfig, generate_clutter
 from sim.depth_model import apply_depth_model, apply_rgb_model, check_depth_model
@@ -52,7 +60,7 @@ from sim.world import BinSpec, add_bin, new_scene
 log = logging.getLogger(__name__)
 
 #: the Fetch tuck pose (torso, arm): the arm folded beside the body, out of the camera's view
-TUCK = np.array([0.38, 1.32, 1.40, -0.20, 1.72, 0.0, 1.66, 0.0])
+TUCK = np.array(FETCH.tuck)
 
 
 @dataclass(frozen=True)
@@ -124,6 +132,9 @@ class TwinConfig:
     depth_model: str = "carmine"
     #: believed vs true camera pose and intrinsics; CalibrationError.none() for a perfect one
     calibration: CalibrationError = field(default_factory=CalibrationError)
+    #: ns since 1970 at which the twin's clock starts (None: the wall clock when it is
+    #: built), so that its stamps are dates like a real robot's and a log has one clock
+    clock_start_ns: int | None = None
 
     @property
     def bin(self) -> bool:
@@ -142,20 +153,23 @@ class TwinObject:
 
 
 class SimFetch:
-    """The twin (see the module doc). ``joint_names`` are the planned joints."""
+    """The twin (see the module doc): a :class:`deploy.types.Robot`, and its own
+    :class:`deploy.types.TwinOracle` (the true objects, for verification and reports).
+    ``joint_names`` are the planned joints."""
 
     def __init__(self, cfg: TwinConfig = TwinConfig(), cup: CupSpec | None = None):
         self.cfg, self.cup = cfg, cup or load_cup()
         self.model = suction_fetch(self.cup)
+        self.description = FETCH
         self.joint_names = list(ARM_JOINTS)
-        self.limits: RobotLimits = load_limits(self.model.urdf, ARM_JOINTS)
+        self.limits: RobotLimits = FETCH.limits()
         t0 = time.perf_counter()
         clutter = self._make_clutter()
-        self.scene = new_scene(cfg.timestep, ground_z=-cfg.table_height)
+        self.sapien_scene = new_scene(cfg.timestep, ground_z=-cfg.table_height)
         self._add_table()
         self._add_drop_box()
         if cfg.bin:
-            add_bin(self.scene, clutter.config.bin)
+            add_bin(self.sapien_scene, clutter.config.bin)
         items = [
             (
                 o.id,
@@ -165,7 +179,7 @@ class SimFetch:
             )
             for o in clutter.objects
         ]
-        built = place_objects(self.scene, items)
+        built = place_objects(self.sapien_scene, items)
         self.objects = {
             o.id: TwinObject(
                 o.id,
@@ -184,13 +198,22 @@ class SimFetch:
         self._load_robot()
         self.kinematics = FetchKinematics(self.model, self.base_pose, self.limits.bounds)
         self.home = self._home_pose()
+        bx, by = cfg.base_xy
+        self.workspace = Workspace(
+            base_xyz=(bx, by, -cfg.table_height),
+            table_half=cfg.table_half,
+            drop_xyz=cfg.drop_xyz,
+            home=tuple(float(x) for x in self.home),
+        )
+        #: TwinOracle labels of the scene (the SAPIEN scene is ``sapien_scene``)
+        self.level, self.scene = str(cfg.level), f"seed {cfg.seed}"
         q = np.asarray(self.robot.get_qpos()).copy()
         q[self._arm_idx] = self.home
         self.robot.set_qpos(q)
         self._target = q.copy()
         self._apply_targets(q, np.zeros_like(q))
         check_depth_model(cfg.depth_model)
-        self.renderer = Renderer(self.scene, cfg.camera)
+        self.renderer = Renderer(self.sapien_scene, cfg.camera)
         self._frames = 0  #: head-camera frames taken (seeds each frame's sensor noise)
         self._id_map = {o.entity.per_scene_id: oid for oid, o in self.objects.items()}
         self._by_entity = {o.entity.per_scene_id: oid for oid, o in self.objects.items()}
@@ -199,7 +222,10 @@ class SimFetch:
         self.held: int | None = None
         self.vacuum_log: list[VacuumEvent] = []
         self._stop = threading.Event()
-        self.sim_time = 0.0
+        self.sim_time = 0.0  #: s simulated since the twin was built
+        self.clock_start_ns = (
+            time.time_ns() if cfg.clock_start_ns is None else int(cfg.clock_start_ns)
+        )
         self._steps = 0
         self._video = None
         #: called after every physics step with the twin (safety monitors, tests, UIs)
@@ -228,7 +254,7 @@ class SimFetch:
         return generate_clutter(lib, cc)
 
     def _add_table(self) -> None:
-        b = self.scene.create_actor_builder()
+        b = self.sapien_scene.create_actor_builder()
         h = self.cfg.table_half
         mat = physx.PhysxMaterial(0.5, 0.5, 0.0)
         b.add_box_collision(sapien.Pose([0, 0, -0.02]), [h, h, 0.02], material=mat)
@@ -249,7 +275,7 @@ class SimFetch:
 
     def _add_drop_box(self) -> None:
         x, y, _ = self.cfg.drop_xyz
-        b = self.scene.create_actor_builder()
+        b = self.sapien_scene.create_actor_builder()
         spec = BinSpec(inner_x=0.3, inner_y=0.3, height=0.25, wall=0.01)
         from sim.world import bin_boxes
 
@@ -261,7 +287,7 @@ class SimFetch:
         b.build_static(name="drop_box")
 
     def _load_robot(self) -> None:
-        loader = self.scene.create_urdf_loader()
+        loader = self.sapien_scene.create_urdf_loader()
         loader.fix_root_link = True
         self.robot = loader.load(str(self.model.urdf))
         bx, by = self.cfg.base_xy
@@ -324,7 +350,7 @@ class SimFetch:
 
     def _step(self) -> None:
         self.robot.set_qf(self.robot.compute_passive_force(True, True))
-        self.scene.step()
+        self.sapien_scene.step()
         self.sim_time += self.cfg.timestep
         self._steps += 1
         if self.vacuum_on:
@@ -342,7 +368,7 @@ class SimFetch:
         from sim.transforms import CV_TO_SAPIEN, look_at, matrix_to_quat_wxyz
 
         fovy = np.deg2rad(50.0)
-        cam = self.scene.add_camera("overview", width, height, fovy, 0.05, 5.0)
+        cam = self.sapien_scene.add_camera("overview", width, height, fovy, 0.05, 5.0)
         c2w = look_at(np.array([0.75, -0.95, 0.75]), np.array([-0.15, -0.15, 0.0]))
         r = c2w[:3, :3] @ CV_TO_SAPIEN.T
         cam.entity.set_pose(sapien.Pose(c2w[:3, 3], matrix_to_quat_wxyz(r)))
@@ -360,7 +386,7 @@ class SimFetch:
         import cv2
 
         v = self._video
-        self.scene.update_render()
+        self.sapien_scene.update_render()
         v["cam"].take_picture()
         rgb = (np.clip(v["cam"].get_picture("Color")[..., :3], 0, 1) * 255).astype(np.uint8)
         img = np.ascontiguousarray(rgb[..., ::-1])
@@ -401,21 +427,9 @@ class SimFetch:
     def execute(self, traj: JointTrajectory) -> ExecResult:
         """Follow ``traj`` (refused before any motion if it breaks a limit)."""
         try:
-            check_trajectory(traj, self.limits)
+            check_trajectory(traj, self.limits, start=self.joint_positions())
         except LimitError as e:
-            empty = JointTrajectory(
-                self.joint_names, np.zeros(0), np.zeros((0, 8)), np.zeros((0, 8)), np.zeros((0, 8))
-            )
-            return ExecResult(empty, False, str(e))
-        if np.abs(traj.positions[0] - self.joint_positions()).max() > 0.05:
-            empty = JointTrajectory(
-                self.joint_names, np.zeros(0), np.zeros((0, 8)), np.zeros((0, 8)), np.zeros((0, 8))
-            )
-            return ExecResult(
-                empty,
-                False,
-                "refused: the trajectory does not start at the current joint positions",
-            )
+            return ExecResult(empty_trajectory(self.joint_names), False, str(e))
         self._stop.clear()
         dt = self.cfg.timestep
         n = int(np.ceil(traj.duration / dt)) + 1
@@ -463,16 +477,29 @@ class SimFetch:
 
     # ----------------------------------------------------------------- vacuum
     def set_vacuum(self, on: bool) -> None:
+        if not on and not self.vacuum_on:
+            return  # already off: nothing changes, nothing to log
         self.vacuum_on = bool(on)
         if not on and self.joint is not None:
             self.joint.release()
             self.joint, self.held = None, None
         elif on:
             self._update_vacuum()
-        self.vacuum_log.append(VacuumEvent(self.sim_time, self.vacuum_on, self.vacuum_sealed()))
+        self.vacuum_log.append(VacuumEvent(self.now(), self.vacuum_on, self.vacuum_sealed()))
 
     def vacuum_sealed(self) -> bool:
         return self.joint is not None and self.joint.attached
+
+    def vacuum_events(self, since: float) -> list[VacuumEvent]:
+        return [e for e in self.vacuum_log if e.t >= since]
+
+    def now(self) -> float:
+        """The twin's clock (s since 1970): its start plus the simulated time."""
+        return self.clock_start_ns * 1e-9 + self.sim_time
+
+    def close(self) -> None:
+        """Nothing to release (the scene goes with the object); the video is finished."""
+        self.stop_video()
 
     def tip_pose(self) -> np.ndarray:
         return self.tip.entity_pose.to_transformation_matrix()
@@ -482,14 +509,14 @@ class SimFetch:
             if self.joint.check() != OK:
                 log.info("seal broke on object %s", self.held)
                 self.joint, self.held = None, None
-                self.vacuum_log.append(VacuumEvent(self.sim_time, True, False))
+                self.vacuum_log.append(VacuumEvent(self.now(), True, False))
             return
         m = self.tip_pose()
         a, p = m[:3, 0], m[:3, 3]
         # from 5 mm behind the lip (inside the bellows, whose collision shape ends 10 mm
         # behind it): a ray starting on the cup's own shape would hit the cup
         back = 0.005
-        hit = self.scene.physx_system.raycast(
+        hit = self.sapien_scene.physx_system.raycast(
             (p - back * a).astype(np.float32), a.astype(np.float32), back + 0.008
         )
         if hit is None or hit.component is None:
@@ -512,14 +539,14 @@ class SimFetch:
         if res.ok[0]:
             # the joint frame is the lip where it is now (pressed in or not): zero stretch
             self.joint = SuctionJoint(
-                self.scene,
+                self.sapien_scene,
                 self.tip.entity,
                 self.objects[oid].entity,
                 self.tip.entity_pose,
                 self.cup,
             )
             self.held = oid
-            self.vacuum_log.append(VacuumEvent(self.sim_time, True, True))
+            self.vacuum_log.append(VacuumEvent(self.now(), True, True))
 
     def geometry(self) -> SceneGeometry:
         """Exact ray-casting geometry of the objects at their current poses."""
@@ -533,6 +560,27 @@ class SimFetch:
     # ----------------------------------------------------------------- sensing
     def object_positions(self) -> dict[int, np.ndarray]:
         return {oid: np.asarray(o.entity.pose.p, float) for oid, o in self.objects.items()}
+
+    # ----------------------------------------------------------------- the oracle
+    def catalogue(self) -> dict[int, dict]:
+        return {
+            oid: dict(name=o.name, color=o.color, category=o.category)
+            for oid, o in self.objects.items()
+        }
+
+    def object_name(self, oid: int) -> str:
+        o = self.objects.get(oid)
+        return o.name if o else ""
+
+    def object_z(self, oid: int) -> float | None:
+        o = self.objects.get(oid)
+        return None if o is None else float(o.entity.pose.p[2])
+
+    def truth_masks(self) -> np.ndarray | None:
+        return self.last_truth
+
+    def mark_grasp(self, position: np.ndarray, approach: np.ndarray) -> None:
+        self.video_marker = (np.asarray(position), np.asarray(approach))
 
     def on_table(self) -> list[int]:
         """Objects still in the workspace (on the table or in the bin)."""
@@ -576,7 +624,7 @@ class SimFetch:
             pose,
             list(self.joint_names),
             self.joint_positions(),
-            int(self.sim_time * 1e9),
+            self.clock_start_ns + int(round(self.sim_time * 1e9)),
             seg=view.seg,
             depth_encoding=encoding,
             depth_model=self.cfg.depth_model,

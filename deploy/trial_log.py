@@ -1,4 +1,4 @@
-"""MCAP logs of pick attempts, readable by Foxglove and ``ros2 bag``.
+"""MCAP logs of pick attempts, readable by Foxglove, ``mcap``, ``mcap_ros2`` and ``rosbags``.
 
 One file is one run. The run's metadata is an MCAP metadata record named ``run``. Each
 :class:`~deploy.types.AttemptRecord` becomes a set of ROS 2 Jazzy messages (schema encoding
@@ -7,17 +7,38 @@ in one MCAP chunk that is closed and flushed to disk before :meth:`TrialLogger.w
 returns, so a crash loses at most the attempt in flight. ``/attempt/outcome`` is the last
 message of an attempt: an attempt counts as complete only once it has been read.
 
-Topics of one attempt (stamps in ns; frames as in ``deploy.types``)::
+One clock per file, the robot's: every log time, publish time and header stamp is on the
+clock that stamped the attempt's observation (``RobotObservation.stamp_ns``: the twin's
+simulated time, a real robot's ROS time), so a viewer's timeline spans the run and
+``ros2 bag play`` replays it at its own pace. An attempt is placed on that clock from the
+observation's stamp ``t_obs``: the frame and what the loop made of it (images, camera
+info, the joint state and ``/tf`` of the frame, the cloud, the grasps) at ``t_obs``; the
+plan and the execution start at ``t_obs`` (header stamps of both trajectories), each
+measured joint state and vacuum event at ``t_obs`` plus its offset, the outcome 1 ns after
+the last of them. The twin's clock stands still while the loop thinks, so there the
+execution does start at ``t_obs``; on a robot whose clock runs meanwhile it is drawn
+earlier than it happened by the thinking time (the outcome's timings ``segment``,
+``infer``, ``plan``). The executed samples keep their offsets in the executed trajectory,
+which leaves out the pauses between its segments (settling, the wait for the vacuum to
+build), so they may run up to about half a second ahead of the vacuum events, which are at
+their true offsets. ``AttemptRecord.stamp_ns`` (the loop's own start of the attempt, which
+may be read from another clock) is kept in the outcome JSON only.
+
+Topics of one attempt (frames as in ``deploy.types``)::
 
     /head_camera/rgb/image_raw     sensor_msgs/msg/Image            rgb8
-    /head_camera/depth/image_raw   sensor_msgs/msg/Image            32FC1, metres
+    /head_camera/rgb/camera_info   sensor_msgs/msg/CameraInfo
+    /head_camera/depth/image_raw   sensor_msgs/msg/Image            the driver's encoding:
+                                                                    16UC1 mm or 32FC1 m
+    /head_camera/depth/camera_info sensor_msgs/msg/CameraInfo       the same (registered)
     /head_camera/seg/image_raw     sensor_msgs/msg/Image            mono16 object ids: the
                                                                     renderer's truth (twin only)
     /head_camera/instances/image_raw  sensor_msgs/msg/Image         mono16 instance ids: the
                                                                     segmenter's, what the
                                                                     policy saw
-    /head_camera/rgb/camera_info   sensor_msgs/msg/CameraInfo
-    /joint_states                  sensor_msgs/msg/JointState
+    /joint_states                  sensor_msgs/msg/JointState       the frame's first, then
+                                                                    one per executed sample
+    /tf                            tf2_msgs/msg/TFMessage           rec.tf + camera, "world"
     /cloud                         sensor_msgs/msg/PointCloud2      frame "world"
     /grasp/candidates              geometry_msgs/msg/PoseArray      rank order, "world"
     /grasp/scores                  std_msgs/msg/Float32MultiArray   same order
@@ -25,8 +46,11 @@ Topics of one attempt (stamps in ns; frames as in ``deploy.types``)::
     /plan/trajectory               trajectory_msgs/msg/JointTrajectory   if planned
     /executed/trajectory           trajectory_msgs/msg/JointTrajectory   if executed
     /vacuum/state                  std_msgs/msg/Bool                one per event (sealed)
-    /tf                            tf2_msgs/msg/TFMessage           rec.tf + camera, "world"
     /attempt/outcome               std_msgs/msg/String              JSON, last
+
+Trajectories are logged with strictly increasing ``time_from_start`` (a sample repeated at
+the time of the one before it is dropped), as a joint_trajectory_controller takes them.
+``FOXGLOVE_LAYOUT`` is a Foxglove layout for these topics.
 """
 
 from __future__ import annotations
@@ -54,7 +78,12 @@ from deploy import ros_msgs as rm
 from deploy.types import AttemptRecord, RobotObservation, VacuumEvent
 from sim.errors import SimError
 
-FORMAT = "sim-suction-trials/1"
+FORMAT = "sim-suction-trials/2"
+#: formats this version reads: /1 logged the loop's wall clock beside the robot's, one
+#: /joint_states per attempt and no depth camera info; its attempts read back the same
+READABLE_FORMATS = (FORMAT, "sim-suction-trials/1")
+FOXGLOVE_LAYOUT = Path(__file__).parent / "assets" / "foxglove_layout.json"
+"""A Foxglove layout (3D scene, camera images, vacuum and joint plots) for trial logs."""
 WORLD = "world"
 MCAP_MAGIC = b"\x89MCAP0\r\n"
 
@@ -63,6 +92,7 @@ TOPIC_DEPTH = "/head_camera/depth/image_raw"
 TOPIC_SEG = "/head_camera/seg/image_raw"
 TOPIC_INSTANCES = "/head_camera/instances/image_raw"
 TOPIC_INFO = "/head_camera/rgb/camera_info"
+TOPIC_DEPTH_INFO = "/head_camera/depth/camera_info"
 TOPIC_JOINTS = "/joint_states"
 TOPIC_CLOUD = "/cloud"
 TOPIC_CANDIDATES = "/grasp/candidates"
@@ -80,6 +110,7 @@ TOPIC_TYPES: dict[str, str] = {
     TOPIC_SEG: "sensor_msgs/msg/Image",
     TOPIC_INSTANCES: "sensor_msgs/msg/Image",
     TOPIC_INFO: "sensor_msgs/msg/CameraInfo",
+    TOPIC_DEPTH_INFO: "sensor_msgs/msg/CameraInfo",
     TOPIC_JOINTS: "sensor_msgs/msg/JointState",
     TOPIC_CLOUD: "sensor_msgs/msg/PointCloud2",
     TOPIC_CANDIDATES: "geometry_msgs/msg/PoseArray",
@@ -155,40 +186,43 @@ def _json_default(o: Any) -> Any:
 # ----------------------------------------------------------------------------- writing
 
 
+def _ns(seconds: float) -> int:
+    return int(round(float(seconds) * 1e9))
+
+
 def attempt_messages(rec: AttemptRecord) -> list[tuple[str, Any, int]]:
     """(topic, message, log time ns) of one attempt, in writing order, outcome last.
 
-    Pure: raises ValueError (from :mod:`deploy.ros_msgs`) on malformed data before anything
-    is written.
+    Every time is on the robot's clock, placed from the observation's stamp (see the module
+    docstring). Pure: raises ValueError (from :mod:`deploy.ros_msgs`) on malformed data
+    before anything is written.
     """
     obs = rec.observation
-    t0 = int(rec.stamp_ns)
     t_obs = int(obs.stamp_ns)
-    t_first = min(t0, t_obs)
-    t_decide = max(t0, t_obs)
+    t_exec = t_obs  # the execution's start (see the module docstring)
+    frame = obs.frame_id
     h, w = obs.depth.shape[:2]
+    info = rm.to_camera_info(obs.K, w, h, t_obs, frame)
     msgs: list[tuple[str, Any, int]] = [
-        (TOPIC_RGB, rm.to_rgb_image(obs.rgb, t_obs, obs.frame_id), t_obs),
-        (
-            TOPIC_DEPTH,
-            rm.to_depth_image(obs.depth, t_obs, obs.frame_id, obs.depth_encoding),
-            t_obs,
-        ),
+        (TOPIC_RGB, rm.to_rgb_image(obs.rgb, t_obs, frame), t_obs),
+        (TOPIC_INFO, info, t_obs),
+        (TOPIC_DEPTH, rm.to_depth_image(obs.depth, t_obs, frame, obs.depth_encoding), t_obs),
+        (TOPIC_DEPTH_INFO, info, t_obs),
     ]
     if obs.seg is not None:
-        msgs.append((TOPIC_SEG, rm.to_label_image(obs.seg, t_obs, obs.frame_id), t_obs))
+        msgs.append((TOPIC_SEG, rm.to_label_image(obs.seg, t_obs, frame), t_obs))
     if rec.instances is not None:
-        msgs.append((TOPIC_INSTANCES, rm.to_label_image(rec.instances, t_obs, obs.frame_id), t_obs))
-    msgs += [
-        (TOPIC_INFO, rm.to_camera_info(obs.K, w, h, t_obs, obs.frame_id), t_obs),
-        (TOPIC_JOINTS, rm.to_joint_state(obs.joint_names, obs.joint_positions, t_obs), t_obs),
-    ]
+        msgs.append((TOPIC_INSTANCES, rm.to_label_image(rec.instances, t_obs, frame), t_obs))
+    # the frame's joint state first: the reader takes it for the observation's
+    msgs.append(
+        (TOPIC_JOINTS, rm.to_joint_state(obs.joint_names, obs.joint_positions, t_obs), t_obs)
+    )
     tf = {k: np.asarray(v, dtype=float) for k, v in rec.tf.items()}
     tf_all = dict(tf)
-    tf_all.setdefault(obs.frame_id, np.asarray(obs.cam_to_world, dtype=float))
-    msgs.append((TOPIC_TF, rm.to_tf_message(tf_all, t_first, WORLD), t_first))
+    tf_all.setdefault(frame, np.asarray(obs.cam_to_world, dtype=float))
+    msgs.append((TOPIC_TF, rm.to_tf_message(tf_all, t_obs, WORLD), t_obs))
     msgs.append(
-        (TOPIC_CLOUD, rm.to_point_cloud2(rec.cloud_points, rec.cloud_rgb, t_decide), t_decide)
+        (TOPIC_CLOUD, rm.to_point_cloud2(rec.cloud_points, rec.cloud_rgb, t_obs, WORLD), t_obs)
     )
     k = len(rec.candidate_scores)
     if len(rec.candidate_positions) != k or len(rec.candidate_objects) != k:
@@ -199,32 +233,39 @@ def attempt_messages(rec: AttemptRecord) -> list[tuple[str, Any, int]]:
     msgs.append(
         (
             TOPIC_CANDIDATES,
-            rm.to_pose_array(rec.candidate_positions, rec.candidate_rotations, t_decide, WORLD),
-            t_decide,
+            rm.to_pose_array(rec.candidate_positions, rec.candidate_rotations, t_obs, WORLD),
+            t_obs,
         )
     )
-    msgs.append((TOPIC_SCORES, rm.to_float32_array(rec.candidate_scores, "rank"), t_decide))
+    msgs.append((TOPIC_SCORES, rm.to_float32_array(rec.candidate_scores, "rank"), t_obs))
     if rec.chosen >= 0:
         if rec.chosen >= k:
             raise ValueError(f"chosen index {rec.chosen} is out of range for {k} candidates")
         c = rec.chosen
         pose = rm.to_pose_stamped(
-            rec.candidate_positions[c], t_decide, WORLD, rotation=rec.candidate_rotations[c]
+            rec.candidate_positions[c], t_obs, WORLD, rotation=rec.candidate_rotations[c]
         )
-        msgs.append((TOPIC_CHOSEN, pose, t_decide))
+        msgs.append((TOPIC_CHOSEN, pose, t_obs))
+    t_last = t_obs
     if rec.planned is not None:
-        msgs.append((TOPIC_PLAN, rm.to_ros_joint_trajectory(rec.planned, t_decide), t_decide))
+        plan = rm.drop_repeated_times(rec.planned)
+        msgs.append((TOPIC_PLAN, rm.to_ros_joint_trajectory(plan, t_exec), t_exec))
     if rec.executed is not None:
-        msgs.append((TOPIC_EXECUTED, rm.to_ros_joint_trajectory(rec.executed, t_decide), t_decide))
-    t_last = t_decide
+        ex = rm.drop_repeated_times(rec.executed)
+        msgs.append((TOPIC_EXECUTED, rm.to_ros_joint_trajectory(ex, t_exec), t_exec))
+        for i in range(len(ex)):  # the measured states, for plots and robot models
+            t_i = t_exec + _ns(ex.times[i])
+            js = rm.to_joint_state(ex.joint_names, ex.positions[i], t_i, ex.velocities[i])
+            msgs.append((TOPIC_JOINTS, js, t_i))
+            t_last = max(t_last, t_i)
     for ev in rec.vacuum:
-        t_ev = t0 + int(round(float(ev.t) * 1e9))
+        t_ev = t_exec + _ns(ev.t)
         t_last = max(t_last, t_ev)
         msgs.append((TOPIC_VACUUM, rm.to_bool(ev.sealed), t_ev))
     outcome = {
         "format": FORMAT,
         "index": int(rec.index),
-        "stamp_ns": t0,
+        "stamp_ns": int(rec.stamp_ns),
         "success": bool(rec.success),
         "reason": str(rec.reason),
         "object_id": int(rec.object_id),
@@ -277,7 +318,8 @@ class TrialLogger:
             raise TrialLogError(f"{self.path} exists: choose a new log path or pass overwrite=True")
         run = {
             "format": FORMAT,
-            "created_ns": time.time_ns(),
+            "created_ns": time.time_ns(),  # the computer's clock; the messages: the robot's
+            "clock": "robot",
             "run_id": uuid.uuid4().hex,
             **(metadata or {}),
         }
@@ -396,20 +438,22 @@ class TrialFile:
 
     @property
     def is_trial(self) -> bool:
-        """Whether the file is a trial log at all: it has this format's run metadata or at
-        least one attempt outcome (a log cut inside its first bytes has neither)."""
-        return self.metadata.get("format") == FORMAT or bool(self.outcomes)
+        """Whether the file is a trial log at all: it has the run metadata of a format this
+        version reads, or at least one attempt outcome (a log cut inside its first bytes has
+        neither)."""
+        return self.metadata.get("format") in READABLE_FORMATS or bool(self.outcomes)
 
     def not_trial_reason(self) -> str | None:
         """Why this is not a trial log to read (None when it is one): a complete MCAP file
         without run metadata or attempts, another format version, or damage before either."""
         fmt = self.metadata.get("format")
-        if self.outcomes or fmt == FORMAT:
+        if self.outcomes or fmt in READABLE_FORMATS:
             return None
         if fmt is not None:
             return (
-                f"{self.path}: trial log format {fmt!r}, this version reads {FORMAT!r}; "
-                "read it with the version that wrote it"
+                f"{self.path}: trial log format {fmt!r}, this version reads "
+                f"{' and '.join(map(repr, READABLE_FORMATS))}; read it with the version that "
+                "wrote it"
             )
         if not self.intact and self.error:
             return f"{self.path}: no run metadata or attempt could be read ({self.error})"
@@ -446,18 +490,19 @@ def check_outcome(out: Any) -> dict[str, Any]:
 def _rebuild(msgs: dict[str, list[Any]], out: dict[str, Any]) -> AttemptRecord:
     """An AttemptRecord from one attempt's decoded messages and its outcome JSON."""
 
-    def one(topic: str, required: bool = True) -> Any:
+    def one(topic: str, required: bool = True, first: bool = False) -> Any:
         got = msgs.get(topic, [])
         if not got:
             if required:
                 raise ValueError(f"attempt {out.get('index')} has no {topic} message")
             return None
-        return got[-1]
+        return got[0] if first else got[-1]
 
     rgb_msg = one(TOPIC_RGB)
     stamp, frame = rm.from_header(rgb_msg.header)
     K, _, _ = rm.from_camera_info(one(TOPIC_INFO))
-    js = rm.from_joint_state(one(TOPIC_JOINTS))
+    # the frame's joint state is the attempt's first; the executed samples follow it
+    js = rm.from_joint_state(one(TOPIC_JOINTS, first=True))
     seg_msg = one(TOPIC_SEG, required=False)
     inst_msg = one(TOPIC_INSTANCES, required=False)
     obs = RobotObservation(

@@ -8,9 +8,13 @@ frame of DESIGN.md (z up, quaternions wxyz). ROS messages and MCAP are a boundar
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Protocol
+from typing import TYPE_CHECKING, Protocol
 
 import numpy as np
+
+if TYPE_CHECKING:
+    from deploy.robot.description import RobotDescription
+    from deploy.robot.workspace import Workspace
 
 
 @dataclass
@@ -53,20 +57,47 @@ class JointTrajectory:
 
     @classmethod
     def concat(cls, parts: list[JointTrajectory]) -> JointTrajectory:
-        """Segments one after the other in time (same joints)."""
+        """Segments one after the other in time (same joints, in the same order).
+
+        Each segment starts where the previous one ended in time. A segment's first sample
+        at t = 0 lands on the previous segment's last sample, the state they are chained
+        at: that sample is kept once, from the earlier segment. Times then increase
+        strictly wherever the segments' own times do, which a ROS 2
+        joint_trajectory_controller requires (it rejects a repeated ``time_from_start``).
+        """
         if not parts:
             raise ValueError("no segments to concatenate")
-        t0, times = 0.0, []
+        names = list(parts[0].joint_names)
+        for p in parts[1:]:
+            if list(p.joint_names) != names:
+                raise ValueError(
+                    f"segments have different joints ({list(p.joint_names)} after {names}): "
+                    "concatenate trajectories of the same joints, in the same order"
+                )
+        t0, last = 0.0, None
+        times, keep = [], []
         for p in parts:
-            times.append(p.times + t0)
+            t = p.times + t0
+            # samples at or before the previous segment's end repeat its last state
+            first = 0 if last is None else int(np.searchsorted(t, last, side="right"))
+            times.append(t[first:])
+            keep.append(slice(first, None))
+            if len(t) > first:
+                last = t[-1]
             t0 += p.duration
         return cls(
-            list(parts[0].joint_names),
+            names,
             np.concatenate(times),
-            np.concatenate([p.positions for p in parts]),
-            np.concatenate([p.velocities for p in parts]),
-            np.concatenate([p.accelerations for p in parts]),
+            np.concatenate([p.positions[k] for p, k in zip(parts, keep, strict=True)]),
+            np.concatenate([p.velocities[k] for p, k in zip(parts, keep, strict=True)]),
+            np.concatenate([p.accelerations[k] for p, k in zip(parts, keep, strict=True)]),
         )
+
+
+def empty_trajectory(names) -> JointTrajectory:
+    """A trajectory of no points over joints ``names`` (what a refused execute moved)."""
+    z = np.zeros((0, len(names)))
+    return JointTrajectory(list(names), np.zeros(0), z, z, z)
 
 
 @dataclass
@@ -86,21 +117,76 @@ class ExecResult:
 
 
 class Robot(Protocol):
-    """What the pick loop needs from a robot, twin or real."""
+    """What the pick loop uses of a robot, twin (:class:`deploy.sim_fetch.SimFetch`) or real
+    (:class:`deploy.ros2_fetch.Ros2Fetch`), and nothing more. Poses are in the workspace's
+    table frame (:mod:`deploy.robot.workspace`); times are the robot's clock."""
 
     joint_names: list[str]  #: the planned joints (torso + arm), in trajectory order
+    description: RobotDescription  #: joints, frames, limits (deploy.robot.description)
+    workspace: Workspace  #: the table frame: base pose, table, drop point, rest pose
 
     def observe(self) -> RobotObservation: ...
 
     def joint_positions(self) -> np.ndarray: ...
 
-    def execute(self, traj: JointTrajectory) -> ExecResult: ...
+    def execute(self, traj: JointTrajectory) -> ExecResult:
+        """Follow ``traj``; refuse it before any motion when
+        :func:`deploy.limits.check_trajectory` does (the one check, from the state now)."""
+        ...
 
     def set_vacuum(self, on: bool) -> None: ...
 
     def vacuum_sealed(self) -> bool: ...
 
+    def vacuum_events(self, since: float) -> list[VacuumEvent]:
+        """Commands and seal changes at or after robot time ``since`` (s, ``t`` absolute)."""
+        ...
+
+    def wait(self, seconds: float) -> None:
+        """Hold still for ``seconds`` of robot time."""
+        ...
+
+    def now(self) -> float:
+        """The robot's clock, s."""
+        ...
+
+    def tf(self) -> dict[str, np.ndarray]:
+        """Frame name -> (4,4) pose in the table frame, now (camera, tip, base)."""
+        ...
+
     def stop(self) -> None: ...
+
+    def close(self) -> None: ...
+
+
+class TwinOracle(Protocol):
+    """What only a twin knows: the true objects. Used to verify and report (crediting an
+    attempt to the true object, checking it rose, what is left), never to pick."""
+
+    level: str  #: clutter level of the scene ("1", "2", "3", "mix")
+    scene: str  #: e.g. "seed 1000"
+
+    def catalogue(self) -> dict[int, dict]:
+        """id -> {name, color, category} of every object of the scene."""
+        ...
+
+    def object_name(self, oid: int) -> str: ...
+
+    def object_z(self, oid: int) -> float | None:
+        """The true height of object ``oid`` (None: no such object)."""
+        ...
+
+    def on_table(self) -> list[int]:
+        """Objects still in the workspace."""
+        ...
+
+    def truth_masks(self) -> np.ndarray | None:
+        """The renderer's instance ids of the last observed frame."""
+        ...
+
+    def mark_grasp(self, position: np.ndarray, approach: np.ndarray) -> None:
+        """Show the chosen grasp (the twin's video)."""
+        ...
 
 
 @dataclass

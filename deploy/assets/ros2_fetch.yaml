@@ -4,7 +4,9 @@
 
 node_name: sim_suction_fetch
 
-# Frames: camera poses are looked up as world_frame -> camera_frame (an OpenCV optical frame).
+# Frames: camera poses are looked up as world_frame -> camera_frame (an OpenCV optical frame);
+# world_frame is the robot's base, which the workspace (deploy/assets/workspace.yaml) places
+# in the table frame the pick loop works in.
 world_frame: base_link
 camera_frame: head_camera_rgb_optical_frame
 
@@ -20,35 +22,9 @@ vacuum_state_topic: /vacuum/state  # std_msgs/Bool (true = seal sensed)
 arm_action: /arm_with_torso_controller/follow_joint_trajectory
 head_action: /head_controller/follow_joint_trajectory
 
-# Joints of the arm controller, in the order of planned trajectories (torso + arm).
-arm_joints:
-  - torso_lift_joint
-  - shoulder_pan_joint
-  - shoulder_lift_joint
-  - upperarm_roll_joint
-  - elbow_flex_joint
-  - forearm_roll_joint
-  - wrist_flex_joint
-  - wrist_roll_joint
-head_joints:
-  - head_pan_joint
-  - head_tilt_joint
+# The controllers' joints, their limits and the start tolerance are the robot's, not its
+# interfaces': they come from the robot description (deploy/assets/fetch_suction.yaml).
 
-# Limits from the Fetch URDF; lower/upper null for continuous joints. A trajectory beyond
-# them is refused before it is sent.
-joint_limits:
-  torso_lift_joint: {lower: 0.0, upper: 0.38615, velocity: 0.1}
-  shoulder_pan_joint: {lower: -1.6056, upper: 1.6056, velocity: 1.256}
-  shoulder_lift_joint: {lower: -1.221, upper: 1.518, velocity: 1.454}
-  upperarm_roll_joint: {lower: null, upper: null, velocity: 1.571}
-  elbow_flex_joint: {lower: -2.251, upper: 2.251, velocity: 1.521}
-  forearm_roll_joint: {lower: null, upper: null, velocity: 1.571}
-  wrist_flex_joint: {lower: -2.16, upper: 2.16, velocity: 2.268}
-  wrist_roll_joint: {lower: null, upper: null, velocity: 2.268}
-  head_pan_joint: {lower: -1.57, upper: 1.57, velocity: 1.57}
-  head_tilt_joint: {lower: -0.76, upper: 1.45, velocity: 1.57}
-
-start_tolerance: 0.05  # max |first trajectory point - current position| (rad or m)
 sync_tolerance_s: 0.05  # max stamp difference between a colour and a depth frame
 goal_time_tolerance_s: 0.5  # FollowJointTrajectory goal_time_tolerance
 
@@ -58,3 +34,6 @@ server_timeout_s: 10.0  # wait for an action server / goal acceptance
 result_margin_s: 5.0  # wait for a result this long beyond the trajectory's duration
 tf_timeout_s: 1.0
 vacuum_state_timeout_s: 2.0
+
+# The head camera's depth noise model (sim.depth_model) the policies estimate surfaces with.
+depth_model: carmine

@@ -18,9 +18,11 @@ from typer.testing import CliRunner
 from deploy import ros_msgs as rm
 from deploy import trial_log
 from deploy.cli import app
+from deploy.fetch_model import FETCH
 from deploy.pick import PickConfig, order_for_picking, pick_all
 from deploy.replay import replay_log, same_top
 from deploy.report import trial_report
+from deploy.robot.workspace import Workspace
 from deploy.trial_log import TOPIC_OUTCOME, TrialLogger, read_trials
 from deploy.types import AttemptRecord, RobotObservation
 from sim.errors import ConfigError
@@ -97,6 +99,15 @@ class _TinyTwin:
     def __init__(self, cfg, cup):
         self.objects = {1: SimpleNamespace(name="red box", color="red", category="box", level=1)}
         self.removed = []
+
+    def catalogue(self):
+        return {1: dict(name="red box", color="red", category="box")}
+
+    def truth_masks(self):
+        raise AssertionError("the masks were read before the prompt was checked")
+
+    def close(self):
+        pass
 
     def start_video(self, path):
         raise AssertionError("the video was opened before the prompt was checked")
@@ -175,24 +186,26 @@ def test_refused_run_leaves_the_existing_log_byte_identical(
 class _StillRobot:
     """A robot that fails the test as soon as the loop observes or moves it."""
 
-    objects = {1: SimpleNamespace(name="red box", color="red", category="box")}
-    cfg = SimpleNamespace(table_half=0.4)
-    kinematics = limits = None
-
-    def on_table(self):
-        return [1]
+    description = FETCH
+    workspace = Workspace()
 
     def __getattr__(self, name):
         raise AssertionError(f"robot.{name} was used with no attempt allowed")
 
 
 def test_zero_attempts_never_touch_the_robot(monkeypatch):
-    monkeypatch.setattr("deploy.pick.Planner", lambda *a, **k: None)
+    monkeypatch.setattr("deploy.pick.make_planner", lambda *a, **k: None)
     cup = SimpleNamespace(radius=0.015)
-    res = pick_all(_StillRobot(), cup, PickConfig(max_attempts=0))
+    oracle = SimpleNamespace(
+        catalogue=lambda: {1: dict(name="red box", color="red", category="box")},
+        on_table=lambda: [1],
+    )
+    res = pick_all(_StillRobot(), cup, PickConfig(max_attempts=0), oracle=oracle)
     assert res.attempts == [] and not res.cleared and res.remaining == [1]
     assert "budget of 0" in res.stopped
-    with pytest.raises(AssertionError, match="observe"):  # the default budget does observe
+    with pytest.raises(AssertionError, match="robot.now"):  # the default budget attempts
+        pick_all(_StillRobot(), cup, PickConfig(max_attempts=None), oracle=oracle)
+    with pytest.raises(AssertionError, match="robot.now"):  # and so does a real robot's
         pick_all(_StillRobot(), cup, PickConfig(max_attempts=None))
     with pytest.raises(ConfigError, match="max-attempts"):
         PickConfig(max_attempts=-1)
@@ -399,8 +412,8 @@ def test_same_top_compares_the_first_candidates():
     assert not same_top(objs, pos, objs[::-1], pos, 1)
 
 
-def test_an_instance_over_no_true_object_has_no_true_height():
-    from deploy.pick import _object_z, credited_object
+def test_an_instance_over_no_true_object_is_credited_to_none():
+    from deploy.pick import credited_object
 
     truth = np.zeros((4, 4), np.int32)
     truth[:2] = 7
@@ -408,5 +421,4 @@ def test_an_instance_over_no_true_object_has_no_true_height():
     labels[2:] = 1  # an instance where the renderer sees only background
     labels[:2] = 2
     assert credited_object(truth, labels, 1) == -1 and credited_object(truth, labels, 2) == 7
-    robot = SimpleNamespace(object_positions=lambda: {7: np.array([0.0, 0.0, 0.1])})
-    assert _object_z(robot, -1) is None and _object_z(robot, 7) == 0.1
+    assert credited_object(None, labels, 2) == 2  # a real robot: the instance itself

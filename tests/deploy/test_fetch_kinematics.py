@@ -9,9 +9,9 @@ import pytest
 import pytorch_kinematics as pk
 import torch
 
-from deploy.fetch_model import ARM_JOINTS, FLANGE_X, TIP_LINK, suction_fetch
+from deploy.fetch_model import FETCH, FLANGE_X, TIP_LINK, suction_fetch
 from deploy.kinematics import FetchKinematics
-from deploy.limits import LimitError, check_trajectory, load_limits
+from deploy.limits import LimitError, check_trajectory
 from deploy.types import JointTrajectory
 from sim.suction.cup import load_cup
 
@@ -25,7 +25,7 @@ def model():
 
 @pytest.fixture(scope="module")
 def kin(model):
-    lim = load_limits(model.urdf, ARM_JOINTS)
+    lim = FETCH.limits()
     base = np.eye(4)
     base[:3, 3] = [-0.58, 0.0, -0.72]
     return FetchKinematics(model, base, lim.bounds), lim

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import array
+import os
 import sys
 
 import numpy as np
@@ -10,18 +11,16 @@ import pytest
 from rosbags.interfaces import Nodetype
 
 from deploy import ros_msgs as rm
+from deploy.fetch_model import FETCH
 from deploy.ros2_fetch import (
     DEFAULT_CONFIG,
     RCLPY_MISSING,
-    JointLimit,
     JointStateCache,
     Ros2Config,
     Ros2Fetch,
     RosConfigError,
     RosTimeoutError,
     RosUnavailableError,
-    check_start,
-    check_trajectory,
     fill_message,
     from_ros_message,
     interpret_result,
@@ -31,7 +30,7 @@ from deploy.ros2_fetch import (
     to_plain,
     trajectory_from_samples,
 )
-from deploy.types import JointTrajectory
+from deploy.types import ExecResult, JointTrajectory
 from sim.errors import SimError
 
 # --------------------------------------------------------------------- rclpy-like messages
@@ -97,25 +96,17 @@ def test_config_defaults_match_shipped_yaml():
     assert cfg.depth_topic == "/head_camera/depth_registered/image_raw"
     assert cfg.arm_action == "/arm_with_torso_controller/follow_joint_trajectory"
     assert cfg.camera_frame == "head_camera_rgb_optical_frame"
-    assert cfg.arm_joints[0] == "torso_lift_joint" and len(cfg.arm_joints) == 8
-    assert cfg.joint_limits["upperarm_roll_joint"].lower is None
     assert DEFAULT_CONFIG.is_file()
 
 
 def test_config_overrides(tmp_path):
     p = tmp_path / "robot.yaml"
-    p.write_text(
-        "vacuum_command_topic: /suction/cmd\n"
-        "observe_timeout_s: 2\n"
-        "joint_limits:\n  shoulder_pan_joint: {lower: -1.0, upper: 1.0, velocity: 0.5}\n"
-    )
+    p.write_text("vacuum_command_topic: /suction/cmd\nobserve_timeout_s: 2\n")
     cfg = load_ros2_config(p)
     assert cfg.vacuum_command_topic == "/suction/cmd"
     assert cfg.observe_timeout_s == 2.0
-    assert cfg.joint_limits["shoulder_pan_joint"] == JointLimit(-1.0, 1.0, 0.5)
     # untouched keys keep the defaults
     assert cfg.vacuum_state_topic == "/vacuum/state"
-    assert cfg.joint_limits["elbow_flex_joint"] == Ros2Config().joint_limits["elbow_flex_joint"]
 
 
 @pytest.mark.parametrize(
@@ -123,9 +114,8 @@ def test_config_overrides(tmp_path):
     [
         ("rgb_topc: /x\n", "unknown keys"),
         ("observe_timeout_s: soon\n", "number"),
-        ("arm_joints: torso_lift_joint\n", "list of joint names"),
-        ("arm_joints: [a_new_joint]\n", "no joint_limits"),
-        ("joint_limits: {wrist_flex_joint: {lower: 1, upper: 0, velocity: 1}}\n", "inconsistent"),
+        ("arm_joints: [a_new_joint]\n", "in the robot description"),
+        ("joint_limits: {wrist_flex_joint: {velocity: 1}}\n", "remove them here"),
         ("- a\n- b\n", "mapping"),
         ("rgb_topic: [unclosed\n", "not valid YAML"),
     ],
@@ -150,15 +140,19 @@ def test_constructing_without_rclpy_raises(monkeypatch):
     with pytest.raises(RosUnavailableError) as e:
         Ros2Fetch()
     assert str(e.value) == RCLPY_MISSING
-    assert "rclpy not found: run inside a sourced ROS 2 Jazzy environment" in str(e.value)
-    assert "does not come from pip" in str(e.value)
+    assert "rclpy not found: run scripts/setup_ros.sh" in str(e.value)
     assert issubclass(RosUnavailableError, SimError)
 
 
 @pytest.mark.ros
-def test_constructs_and_closes_with_rclpy():
+def test_constructs_and_closes_with_rclpy(monkeypatch):
+    # loopback discovery, a domain of its own: nothing answers, only building is tested
+    monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    monkeypatch.setenv("ROS_DOMAIN_ID", str(1 + (os.getpid() + 50) % 100))
     with Ros2Fetch() as robot:
-        assert robot.joint_names == Ros2Config().arm_joints
+        assert robot.joint_names == list(FETCH.arm_joints)
+        assert robot._spin.is_alive()
+    assert not robot._spin.is_alive()  # close() stopped the executor thread
 
 
 # --------------------------------------------------------------------- adapters
@@ -278,48 +272,58 @@ def test_trajectory_from_samples_differentiates():
     assert len(trajectory_from_samples(["a"], [], [])) == 0
 
 
-def _arm_traj(cfg: Ros2Config, v_pan: float = 0.5) -> JointTrajectory:
-    n = len(cfg.arm_joints)
-    t = np.array([0.0, 1.0])
-    q = np.zeros((2, n))
-    q[:, 0] = 0.1
-    q[1, 1] = v_pan
-    v = np.zeros((2, n))
-    v[:, 1] = v_pan
-    return JointTrajectory(list(cfg.arm_joints), t, q, v, np.zeros((2, n)))
+class _Offline(Ros2Fetch):
+    """Ros2Fetch's own ``execute`` with no ROS graph: at a fixed joint state, sending
+    nothing (what reaches the controller is the live tests' business)."""
+
+    def __init__(self, q):
+        self.description, self.limits = FETCH, FETCH.limits()
+        self.joint_names, self._q, self.sent = list(FETCH.arm_joints), q, []
+        self._arm = None  # the arm controller's action client
+
+    def joint_positions(self):
+        return self._q
+
+    def _send(self, client, traj):
+        self.sent.append(traj)
+        return ExecResult(traj, True, "")
 
 
-def test_check_trajectory_limits():
-    cfg = Ros2Config()
-    assert check_trajectory(_arm_traj(cfg), cfg) == []
-    fast = check_trajectory(_arm_traj(cfg, v_pan=1.3), cfg)
-    assert any("shoulder_pan_joint moves at 1.3000" in p and "1.256" in p for p in fast)
-    low = _arm_traj(cfg)
-    low.positions[:, 0] = -0.01
-    assert any("torso_lift_joint goes to -0.0100, below" in p for p in check_trajectory(low, cfg))
-    wrong = _arm_traj(cfg)
-    wrong.joint_names = ["head_pan_joint"] + wrong.joint_names[1:]
-    assert "not the controller's" in check_trajectory(wrong, cfg)[0]
-    stuck = _arm_traj(cfg)
-    stuck.times = np.array([0.0, 0.0])
-    assert any("strictly increase" in p for p in check_trajectory(stuck, cfg))
-    bad = _arm_traj(cfg)
-    bad.positions[1, 2] = np.nan
-    assert check_trajectory(bad, cfg) == ["trajectory positions are not all finite"]
-    # continuous joints have no position limit
-    roll = _arm_traj(cfg)
-    roll.positions[:, cfg.arm_joints.index("wrist_roll_joint")] = 10.0
-    assert check_trajectory(roll, cfg) == []
+def test_ros2fetch_refuses_exactly_what_the_twin_refuses():
+    """The one check: the same trajectories refused, for the same reason, by the twin's
+    limits and by the ROS 2 adapter, jerk and the torso floor included."""
+    from deploy.limits import LimitError, check_trajectory
 
-
-def test_check_start():
-    cfg = Ros2Config()
-    traj = _arm_traj(cfg)
-    assert check_start(traj, traj.positions[0] + 0.01, 0.05) is None
-    current = traj.positions[0].copy()
-    current[3] += 0.2
-    msg = check_start(traj, current, 0.05)
-    assert msg is not None and "upperarm_roll_joint" in msg and "0.2000" in msg
+    q0 = np.array(FETCH.tuck)
+    t = np.linspace(0.0, 2.0, 121)
+    s_ = t / 2.0
+    h = 10 * s_**3 - 15 * s_**4 + 6 * s_**5
+    dh = (30 * s_**2 - 60 * s_**3 + 30 * s_**4) / 2.0
+    ddh = (60 * s_ - 180 * s_**2 + 120 * s_**3) / 4.0
+    d = np.r_[-0.05, np.full(7, 0.1)]
+    good = JointTrajectory(
+        list(FETCH.arm_joints), t, q0 + h[:, None] * d, dh[:, None] * d, ddh[:, None] * d
+    )
+    jerky = JointTrajectory(
+        good.joint_names, t, good.positions, good.velocities, good.accelerations.copy()
+    )
+    jerky.accelerations[60, 1] += 1.0  # a 1 rad/s^2 step in one sample: ~60 rad/s^3
+    low = JointTrajectory(
+        good.joint_names, t, good.positions.copy(), good.velocities, good.accelerations
+    )
+    low.positions[:, 0] = 0.15  # above the URDF's 0, below the torso floor
+    far = JointTrajectory(
+        good.joint_names, t, good.positions + 0.2, good.velocities, good.accelerations
+    )
+    robot = _Offline(q0)
+    assert robot.execute(good).completed and len(robot.sent) == 1
+    for traj, why in ((jerky, "jerk"), (low, "torso_lift_joint position below"), (far, "starts")):
+        with pytest.raises(LimitError, match=why) as e:
+            check_trajectory(traj, FETCH.limits(), start=q0 if traj is far else traj.positions[0])
+        robot._q = q0 if traj is far else traj.positions[0]
+        res = robot.execute(traj)
+        assert not res.completed and res.reason == str(e.value) and len(res.executed) == 0
+    assert len(robot.sent) == 1  # nothing refused was sent
 
 
 def test_interpret_result():

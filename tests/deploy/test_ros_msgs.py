@@ -110,6 +110,20 @@ def test_label_image_round_trip(rng):
             rm.to_label_image(seg, 0, "cam")
 
 
+def test_label_image_of_old_logs_32sc1_decodes(rng):
+    """Logs before mono16 stored ids as 32SC1 (which Foxglove cannot show): still read."""
+    seg = rng.integers(0, 70_000, (6, 7)).astype(np.int32)  # 32SC1 held ids beyond 16 bits
+    for order, big in (("<i4", 0), (">i4", 1)):
+        msg = rm.to_label_image(np.zeros((6, 7), np.int32), 0, "cam")
+        msg.encoding, msg.is_bigendian, msg.step = "32SC1", big, 7 * 4
+        msg.data = seg.astype(order).view(np.uint8).reshape(-1)
+        out = rm.from_label_image(cdr(msg))
+        assert out.dtype == np.int32 and np.array_equal(out, seg), order
+    msg.encoding = "8UC1"
+    with pytest.raises(ValueError, match="8UC1.*mono16"):
+        rm.from_label_image(msg)
+
+
 @pytest.mark.parametrize(
     "encoding,decoder", [("mono8", "rgb"), ("rgba8", "rgb"), ("16UC1", "rgb"), ("rgb8", "depth")]
 )
@@ -245,6 +259,29 @@ def test_joint_trajectory_round_trip(rng):
     bad = JointTrajectory(["a", "b"], t, np.zeros((4, 3)), np.zeros((4, 2)), np.zeros((4, 2)))
     with pytest.raises(ValueError, match="positions"):
         rm.to_ros_joint_trajectory(bad)
+
+
+def test_drop_repeated_times_makes_time_from_start_strictly_increasing(rng):
+    # a joined trajectory repeats its joint sample; 1e-10 s apart is the same Duration (ns)
+    t = np.array([0.0, 0.5, 0.5, 1.0, 1.0 + 1e-10, 1.5])
+    q = rng.normal(size=(6, 2))
+    traj = JointTrajectory(["a", "b"], t, q, q + 1, q + 2)
+    out = rm.drop_repeated_times(traj)
+    assert out.times.tolist() == [0.0, 0.5, 1.0, 1.5]
+    assert np.array_equal(out.positions, q[[0, 1, 3, 5]])  # the first at each time is kept
+    assert np.array_equal(out.velocities, q[[0, 1, 3, 5]] + 1)
+    assert np.array_equal(out.accelerations, q[[0, 1, 3, 5]] + 2)
+    msg = cdr(rm.to_ros_joint_trajectory(out))
+    ns = [rm.from_time(p.time_from_start) for p in msg.points]
+    assert all(b > a for a, b in zip(ns, ns[1:], strict=False))
+    assert rm.drop_repeated_times(out) is out  # nothing to drop: the same trajectory
+    back = JointTrajectory(["a", "b"], t[::-1].copy(), q, q, q)
+    with pytest.raises(ValueError, match="decrease"):
+        rm.drop_repeated_times(back)
+    empty = JointTrajectory(
+        ["a"], np.zeros(0), np.zeros((0, 1)), np.zeros((0, 1)), np.zeros((0, 1))
+    )
+    assert len(rm.drop_repeated_times(empty)) == 0
 
 
 def test_quaternion_order_90_deg_about_z():

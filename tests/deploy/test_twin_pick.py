@@ -99,7 +99,7 @@ def test_seal_broken_mid_lift_is_detected_and_logged(tmp_path):
         log_path, dict(level="1", num_objects=len(robot.objects), policy="analytic")
     ) as lg:
         cfg = PickConfig(max_attempts=3, give_up_after=1)
-        res = pick_all(robot, robot.cup, cfg, on_attempt=lg.write)
+        res = pick_all(robot, robot.cup, cfg, on_attempt=lg.write, oracle=robot)
     assert res.attempts and not any(a.success for a in res.attempts)
     # give_up_after=1: an object that failed once is left, never tried again
     ids = [a.object_id for a in res.attempts]
@@ -308,10 +308,10 @@ def test_a_prompt_naming_nothing_seen_is_refused_at_the_first_look(twin):
         key=lambda c: np.linalg.norm(present - np.array(COLOURS[c][:3]), axis=1).min(),
     )
     with pytest.raises(NoMatchError, match="nothing the camera sees matches"):
-        first_look(twin, seg, f"the {absent} thing", search=False)
-    assert first_look(twin, seg, f"the {absent} thing", search=True) == []
+        first_look(twin, twin.cup, seg, f"the {absent} thing", search=False)
+    assert first_look(twin, twin.cup, seg, f"the {absent} thing", search=True) == []
     # "all objects": every object on the table is one instance (IoU > 0.5 with its truth)
-    found = first_look(twin, seg, "all objects", search=False)
+    found = first_look(twin, twin.cup, seg, "all objects", search=False)
     truth = twin.last_truth
     for oid in twin.on_table():
         m = truth == oid

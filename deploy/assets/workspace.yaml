@@ -1,0 +1,13 @@
+# The pick loop's world for a real robot (deploy.robot.workspace): the table frame, with its
+# origin at the centre of the table top, z up, x away from the robot. These values are the
+# twin's default layout (a Fetch 0.58 m behind the centre of a 0.8 m square table whose top
+# is 0.72 m above the floor); measure yours (the calibration board gives the table's pose)
+# and pass the file with --workspace. Units: metres, radians.
+base_xyz: [-0.58, 0.0, -0.72]          # base_link in the table frame
+base_quat_wxyz: [1.0, 0.0, 0.0, 0.0]
+table_half: 0.40                       # half size of the square table top
+height: 0.6                            # how far above the table top the loop looks
+drop_xyz: [-0.25, -0.58, 0.25]         # where held objects are released (over a box)
+# the arm's rest pose (torso + 7 arm joints): the cup beside the table, out of the camera's
+# view; the twin computes the same pose by IK from its home point
+home: [0.3629, -0.4444, -1.221, 1.9844, -1.5632, -2.823, 1.4413, 1.0884]

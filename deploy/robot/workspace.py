@@ -1,0 +1,103 @@
+"""Where the robot works: the pick loop's world frame and what lies in it.
+
+The loop, the planner and the logs work in the *table frame*: origin at the centre of the
+table top, z up, x away from the robot. A :class:`Workspace` places the robot's base in it
+and says where the table, the drop box and the arm's rest pose are. The twin builds its
+own from its scene (:attr:`deploy.sim_fetch.SimFetch.workspace`); a real robot reads one
+from YAML (:func:`load_workspace`; the shipped ``deploy/assets/workspace.yaml`` is the
+twin's default layout: a Fetch 0.58 m behind the centre of a 0.8 m square table whose top
+is 0.72 m above the floor), and the ROS 2 adapter turns base-frame transforms into it.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import yaml
+
+from sim.errors import ConfigError
+from sim.transforms import pose_to_matrix
+
+DEFAULT_WORKSPACE = Path(__file__).resolve().parents[1] / "assets" / "workspace.yaml"
+
+
+class WorkspaceError(ConfigError):
+    """A workspace file that is missing, malformed or inconsistent."""
+
+
+@dataclass(frozen=True)
+class Workspace:
+    """The table frame (see the module doc); lengths in m, the base pose as xyz + wxyz."""
+
+    base_xyz: tuple[float, float, float] = (-0.58, 0.0, -0.72)  #: base_link in the table frame
+    base_quat_wxyz: tuple[float, float, float, float] = (1.0, 0.0, 0.0, 0.0)
+    table_half: float = 0.40  #: half size of the square table top
+    height: float = 0.6  #: m above the table top still in the workspace (the crop box's top)
+    drop_xyz: tuple[float, float, float] = (-0.25, -0.58, 0.25)  #: release point over the box
+    #: the arm's rest pose (torso + arm joints): beside the table, out of the camera's view
+    home: tuple[float, ...] = ()
+
+    @property
+    def base_pose(self) -> np.ndarray:
+        """(4, 4) base_link in the table frame."""
+        return pose_to_matrix(np.array(self.base_quat_wxyz), np.array(self.base_xyz))
+
+    @property
+    def crop(self) -> np.ndarray:
+        """(2, 3) the box the loop observes: the table top and ``height`` above it."""
+        h = self.table_half
+        return np.array([[-h, -h, -0.01], [h, h, self.height]])
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any], source: str = "<workspace>") -> Workspace:
+        """From :meth:`to_dict` or a YAML mapping; :class:`WorkspaceError` names a bad key."""
+        if not isinstance(data, dict):
+            raise WorkspaceError(f"{source}: a workspace must be a mapping of keys")
+        known = set(cls.__dataclass_fields__)
+        unknown = sorted(set(data) - known)
+        if unknown:
+            raise WorkspaceError(
+                f"{source}: unknown keys {unknown}; known keys are {sorted(known)}"
+            )
+        sizes = dict(base_xyz=3, base_quat_wxyz=4, drop_xyz=3)
+        values: dict[str, Any] = {}
+        for key, value in data.items():
+            try:
+                if key in ("table_half", "height"):
+                    values[key] = float(value)
+                    if not values[key] > 0:
+                        raise ValueError
+                else:
+                    values[key] = tuple(float(v) for v in value)
+                    if key in sizes and len(values[key]) != sizes[key]:
+                        raise ValueError
+            except (TypeError, ValueError):
+                want = "a number > 0" if key in ("table_half", "height") else "a list of numbers"
+                n = f" of {sizes[key]}" if key in sizes else ""
+                raise WorkspaceError(f"{source}: {key} must be {want}{n}, got {value!r}") from None
+        ws = cls(**values)
+        q = np.array(ws.base_quat_wxyz)
+        if abs(np.linalg.norm(q) - 1.0) > 1e-3:
+            raise WorkspaceError(f"{source}: base_quat_wxyz {list(q)} is not a unit quaternion")
+        return ws
+
+
+def load_workspace(path: str | Path | None = None) -> Workspace:
+    """The workspace at ``path`` (default: the shipped ``workspace.yaml``)."""
+    p = Path(path or DEFAULT_WORKSPACE)
+    try:
+        data = yaml.safe_load(p.read_text())
+    except OSError as e:
+        raise WorkspaceError(f"cannot read the workspace {p}: {e}; check the path") from e
+    except yaml.YAMLError as e:
+        raise WorkspaceError(f"workspace {p} is not valid YAML: {e}") from e
+    ws = Workspace.from_dict(data or {}, str(p))
+    if not ws.home:
+        raise WorkspaceError(f"{p}: give the arm's rest pose as home: [8 joint positions]")
+    return ws
