@@ -19,6 +19,7 @@ import logging
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -36,11 +37,15 @@ from deploy.types import (
 from policy.layer import LayerConfig, predict
 from policy.observation import ObservationError, normals_from_depth
 from policy.policies import get_policy
-from policy.segmentation.base import Instance, Segmenter
+from policy.segmentation.base import Instance, Segmenter, SegmenterConfig
 from policy.surface import instance_ids
 from sim.camera import View
 from sim.errors import ConfigError
 from sim.suction.cup import CupSpec
+
+if TYPE_CHECKING:
+    from deploy.ros2_fetch import Ros2Config
+    from deploy.sim_fetch import TwinConfig
 
 log = logging.getLogger(__name__)
 
@@ -75,6 +80,34 @@ class PickConfig:
                 f"give_up_after {self.give_up_after}: must be 1 or more, or None for never "
                 "(--give-up-after 0)"
             )
+
+
+@dataclass(frozen=True)
+class RunConfig:
+    """Everything a ``pick-all`` / ``pick`` run depends on, and the only input of one:
+    logged whole in the MCAP metadata (``run``), from which ``deploy replay`` rebuilds it
+    (:meth:`from_dict`). The robot and the workspace it stands in are logged beside it."""
+
+    robot: str  #: "sim" (the twin) or "ros2", after ``--robot auto`` chose
+    robot_choice: str  #: why that robot ("--robot sim", "auto: ...")
+    pick: PickConfig
+    segmenter: SegmenterConfig
+    cup: str  #: preset name or YAML file
+    twin: TwinConfig | None = None  #: the twin's scene; None on a real robot
+    ros2: Ros2Config | None = None  #: the ROS 2 interfaces; None on the twin
+
+    def to_dict(self) -> dict:
+        from dataclasses import asdict
+
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, data: dict, where: str = "run") -> RunConfig:
+        from deploy.ros2_fetch import Ros2Config
+        from deploy.sim_fetch import TwinConfig
+        from sim.dataclass_io import from_dict
+
+        return from_dict(cls, data, where, dict(TwinConfig=TwinConfig, Ros2Config=Ros2Config))
 
 
 @dataclass

@@ -62,41 +62,30 @@ def replay_log(path, execute: bool = False, top: int = 5) -> dict:
     twin = None
     planner = None
     crop = None
-    if "twin" in meta:
+    if "twin" in meta or (meta.get("run") or {}).get("twin"):
         from deploy.planner import make_planner
 
         ws = logged_workspace(meta, path)
         planner = make_planner(ws, cup)
         crop = ws.crop
     if execute:
-        if "twin" not in meta:
+        if planner is None:
             raise SimError(
                 f"{path}: the run metadata has no twin config; --execute needs a twin run"
             )
-        from deploy.sim_fetch import CalibrationError, SimFetch, TwinConfig
+        from deploy.sim_fetch import SimFetch
 
-        tcfg = dict(meta["twin"])
-        if "calibration" in tcfg:  # logs before the calibration error have a perfect camera
-            tcfg["calibration"] = CalibrationError(**tcfg["calibration"])
-        tcfg["base_xy"] = tuple(tcfg["base_xy"])
-        tcfg["drop_xyz"] = tuple(tcfg["drop_xyz"])
-        tcfg["home_xyz"] = tuple(tcfg["home_xyz"])
-        from sim.camera import CameraIntrinsics
-
-        tcfg["camera"] = CameraIntrinsics(**tcfg["camera"])
-        twin = SimFetch(TwinConfig(**tcfg), cup)
+        twin = SimFetch(logged_run(meta, path).twin, cup)
     from deploy.pick import (
         LoopMemory,
-        PickConfig,
         loads,
         order_for_picking,
         to_policy_observation,
     )
     from policy.surface import instance_ids
 
-    pick_cfg = PickConfig()
-    pick_meta = meta.get("pick", {})
-    load_points = int(pick_meta.get("load_points", 10))
+    pick_cfg = logged_run(meta, path).pick
+    load_points = pick_cfg.load_points
     rows = []
     memory = LoopMemory()  # the failures as the loop knew them before each attempt
     for rec in tf.attempts:
@@ -171,6 +160,32 @@ def _re_execute(twin, planner, rec) -> bool | None:
     return execute_pick(twin, segs, planner, oracle=twin, object_id=rec.object_id).success
 
 
+def logged_run(meta: dict, path):
+    """The run's :class:`deploy.pick.RunConfig`: logged whole since the robot-boundary
+    change; from older logs, what they logged (the twin config, some pick settings)."""
+    from dataclasses import fields
+
+    from deploy.pick import PickConfig, RunConfig
+    from policy.segmentation.base import SegmenterConfig
+
+    if "run" in meta:
+        return RunConfig.from_dict(meta["run"], f"{path}: run")
+    twin = None
+    if "twin" in meta:
+        t = dict(meta["twin"])
+        t.setdefault(
+            "calibration", dict(translation=0.0, rotation_deg=0.0, focal=0.0, principal_px=0.0)
+        )
+        twin = RunConfig.from_dict(
+            dict(robot="sim", robot_choice="", pick={}, segmenter={}, cup="", twin=t),
+            f"{path}: twin",
+        ).twin
+    known = {f.name for f in fields(PickConfig)}
+    pick = PickConfig(**{k: v for k, v in (meta.get("pick") or {}).items() if k in known})
+    seg = SegmenterConfig(**(meta.get("segmenter") or {}))
+    return RunConfig(meta.get("robot", "sim"), "", pick, seg, "", twin)
+
+
 def logged_workspace(meta: dict, path):
     """The run's workspace: logged whole since the robot-boundary change; older twin logs
     give its base, table and drop point in the twin config (and the rest pose is the
@@ -179,7 +194,7 @@ def logged_workspace(meta: dict, path):
 
     if "workspace" in meta:
         return Workspace.from_dict(meta["workspace"], f"{path}: workspace")
-    t = meta["twin"]
+    t = meta["twin"]  # logs before the workspace was logged are twin logs
     bx, by = t["base_xy"]
     return Workspace(
         base_xyz=(bx, by, -t["table_height"]),

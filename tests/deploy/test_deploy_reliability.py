@@ -227,8 +227,8 @@ def test_max_attempts_zero_on_the_twin_and_overwrite_replaces_the_log(tmp_path):
     tf = read_trials(log)
     assert tf.intact and tf.attempts == [] and tf.metadata["run_id"] != old_id
     # 0 means "no attempt" and "never give up", recorded as such, not as the defaults
-    assert tf.metadata["pick"]["max_attempts"] == 0
-    assert tf.metadata["pick"]["give_up_after"] is None
+    assert tf.metadata["run"]["pick"]["max_attempts"] == 0
+    assert tf.metadata["run"]["pick"]["give_up_after"] is None
     assert [p.name for p in tmp_path.iterdir()] == ["old.mcap"]  # no partial file left
 
 

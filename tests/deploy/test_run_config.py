@@ -1,0 +1,61 @@
+"""One run config, logged whole: it survives JSON exactly, and replay rebuilds it (also
+from logs written before it existed)."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from deploy.pick import PickConfig, RunConfig
+from deploy.planner import PlanConfig
+from deploy.replay import logged_run
+from deploy.sim_fetch import CalibrationError, TwinConfig
+from policy.layer import LayerConfig
+from policy.segmentation.base import SegmenterConfig
+from sim.errors import ConfigError
+
+
+def _run() -> RunConfig:
+    pick = PickConfig(
+        policy="dexnet",
+        prompt="the red box",
+        top_k=7,
+        layer=LayerConfig(per_object=12, min_score=0.3),
+        fallback_layer=None,
+        plan=PlanConfig(via_heights=(0.2,), carry_raise=(0.0, 0.1)),
+    )
+    twin = TwinConfig(seed=5, level="mix", calibration=CalibrationError(seed=3), clock_start_ns=7)
+    return RunConfig("sim", "--robot sim", pick, SegmenterConfig("sim"), "bellows_15mm", twin)
+
+
+def test_the_run_config_survives_json_exactly():
+    run = _run()
+    back = RunConfig.from_dict(json.loads(json.dumps(run.to_dict())))
+    assert back == run
+    assert back.pick.plan.via_heights == (0.2,) and back.twin.calibration.seed == 3
+    assert logged_run({"run": run.to_dict()}, "x.mcap") == run
+
+
+def test_a_logged_run_with_an_unknown_key_is_named():
+    d = _run().to_dict()
+    d["pick"]["layer"]["per_objet"] = 3
+    with pytest.raises(ConfigError, match=r"run.pick.layer: unknown keys \['per_objet'\]"):
+        RunConfig.from_dict(d)
+
+
+def test_logs_before_the_run_config_still_give_their_settings():
+    meta = dict(
+        twin={
+            k: v
+            for k, v in json.loads(json.dumps(_run().to_dict()))["twin"].items()
+            if k not in ("calibration", "clock_start_ns")
+        }
+        | {"seed": 9},
+        pick=dict(policy="baseline", top_k=3, load_points=4, give_up_after=1),
+        segmenter=dict(name="geometric"),
+    )
+    run = logged_run(meta, "old.mcap")
+    assert run.twin.seed == 9 and run.twin.calibration == CalibrationError.none()
+    assert run.pick.policy == "baseline" and run.pick.top_k == 3 and run.pick.load_points == 4
+    assert run.pick.layer == PickConfig().layer  # not logged then: the defaults
