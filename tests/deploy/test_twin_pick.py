@@ -142,7 +142,9 @@ def test_pick_all_clears_a_small_scene_logs_mcap_and_reports(tmp_path):
         assert topic in tf.topics, topic
     assert tf.metadata["policy"] == "analytic" and tf.metadata["cup"]["radius"] == 0.015
     # the masks came from the geometric segmenter (the default), logged as mono16 ids
-    assert tf.metadata["run"]["segmenter"]["name"] == "geometric" and out["segmenter"] == "geometric"
+    assert (
+        tf.metadata["run"]["segmenter"]["name"] == "geometric" and out["segmenter"] == "geometric"
+    )
     assert "/head_camera/instances/image_raw" in tf.topics
     a = tf.attempts[0]
     assert a.segmenter == "geometric" and a.instances.shape == a.observation.depth.shape
