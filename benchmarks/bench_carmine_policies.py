@@ -7,7 +7,7 @@ where a policy scored every candidate 0 while the oracle seals one of them ("dea
 frame count and the median seconds per decision.
 
 Run (the lead's Table IV: 20 held-out scenes x 4 views):
-  nice .venv/bin/sim dataset --scenes 20 --seed0 5000 --num-objects 12 --views 8 \\
+  nice .venv/bin/sim dataset --scenes 20 --seed0 9000 --num-objects 12 --views 8 \\
       --save-views 4 --out runs/t4/ideal
   nice .venv/bin/python benchmarks/bench_carmine_policies.py --ideal runs/t4/ideal \\
       --carmine runs/t4/carmine --max-views 4
