@@ -48,7 +48,7 @@ def frame_path(root: Path, preset: str, seed: int) -> Path:
 
 def make_frame(preset: str, seed: int, out: Path) -> None:
     """Build the twin scene, observe once, save what the segmenter gets and the truth."""
-    from deploy.pick import self_filter, workspace_depth
+    from deploy.pick import perceive
     from deploy.planner import make_planner
     from deploy.sim_fetch import SimFetch, TwinConfig
     from sim.files import atomic_open
@@ -59,7 +59,7 @@ def make_frame(preset: str, seed: int, out: Path) -> None:
     robot = SimFetch(TwinConfig(seed=seed, num_objects=n, level=level), cup)
     obs = robot.observe()
     planner = make_planner(robot.workspace, cup)
-    depth = workspace_depth(self_filter(obs, planner), obs, robot.workspace.crop)
+    depth = perceive(obs, planner, robot.workspace.crop).workspace
     truth = np.where(depth > 0, obs.seg, 0).astype(np.int32)
     with atomic_open(out, "wb") as f:
         np.savez_compressed(
@@ -75,7 +75,7 @@ def make_frame(preset: str, seed: int, out: Path) -> None:
 def frame_from_log(mcap: Path, out: Path) -> None:
     """The first frame of a pick-all log (the scene before any pick), made what the loop's
     segmenter got: the arm filtered with the twin's collision spheres, the workspace crop."""
-    from deploy.pick import self_filter, workspace_depth
+    from deploy.pick import perceive
     from deploy.planner import make_planner
     from deploy.replay import logged_workspace
     from deploy.trial_log import read_trials
@@ -86,7 +86,7 @@ def frame_from_log(mcap: Path, out: Path) -> None:
     obs = tf.attempts[0].observation
     ws = logged_workspace(tf.metadata, mcap)
     planner = make_planner(ws, load_cup())
-    depth = workspace_depth(self_filter(obs, planner), obs, ws.crop)
+    depth = perceive(obs, planner, ws.crop).workspace
     truth = np.where(depth > 0, obs.seg, 0).astype(np.int32)
     cat = {
         str(k): dict(name=v["name"], color=v["color"], category=v["category"])

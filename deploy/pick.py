@@ -124,22 +124,37 @@ class RunResult:
         return sum(a.success for a in self.attempts)
 
 
-def self_filter(obs: RobotObservation, planner: Planner, margin: float = 0.02) -> np.ndarray:
-    """The depth image with the robot's own arm removed: pixels whose point lies within the
-    arm's collision spheres (plus ``margin``) at the observed joint state get depth 0."""
+@dataclass
+class Perception:
+    """One frame as the loop sees it, from one back-projection of its depth image."""
+
+    arm_free: np.ndarray  #: float32 (H,W) m: the depth with the robot's own arm removed
+    workspace: np.ndarray  #: float32 (H,W) m: of that, only the workspace box (0 elsewhere)
+
+
+def perceive(
+    obs: RobotObservation, planner: Planner, crop: np.ndarray, margin: float = 0.02
+) -> Perception:
+    """The frame's depth without the robot's own arm (pixels whose point lies within the
+    arm's collision spheres, plus ``margin``, at the observed joint state get depth 0),
+    and that depth within the ``crop`` box, what a segmenter gets."""
     from sim.cloud import backproject
 
     pts, valid = backproject(obs.depth, obs.K, obs.cam_to_world)
     c, r = planner.sphere_centres(np.asarray(obs.joint_positions, float)[None])
     c, r = c[0], r[0] + margin
     lo, hi = (c - r[:, None]).min(axis=0), (c + r[:, None]).max(axis=0)
-    near = valid & np.all((pts >= lo) & (pts <= hi), axis=1)
-    idx = np.nonzero(near)[0]
+    idx = np.nonzero(valid & np.all((pts >= lo) & (pts <= hi), axis=1))[0]
     d2 = ((pts[idx, None, :] - c[None]) ** 2).sum(axis=2)
-    mine = (d2 < (r**2)[None]).any(axis=1)
-    depth = obs.depth.copy().reshape(-1)
-    depth[idx[mine]] = 0.0
-    return depth.reshape(obs.depth.shape)
+    arm = np.zeros(len(pts), bool)
+    arm[idx[(d2 < (r**2)[None]).any(axis=1)]] = True
+    depth = np.asarray(obs.depth, np.float32).reshape(-1)
+    arm_free = np.where(arm, 0.0, depth).astype(np.float32)
+    inside = valid & ~arm & np.all((pts >= crop[0]) & (pts <= crop[1]), axis=1)
+    shape = obs.depth.shape
+    return Perception(
+        arm_free.reshape(shape), np.where(inside, depth, 0.0).astype(np.float32).reshape(shape)
+    )
 
 
 def to_policy_observation(
@@ -155,7 +170,7 @@ def to_policy_observation(
     from policy.observation import SensorModel, observation_from_view
 
     if depth is None:
-        depth = obs.depth if planner is None else self_filter(obs, planner)
+        depth = obs.depth if planner is None else perceive(obs, planner, crop).arm_free
     normals = normals_from_depth(depth, obs.K, obs.cam_to_world)
     view = View(obs.rgb, depth, seg, normals, obs.K, obs.cam_to_world)
     return observation_from_view(view, crop=crop, sensor=SensorModel(obs.depth_model))
@@ -277,7 +292,7 @@ def first_look(
     prompt names; :class:`NoMatchError` when there are none and the run would not search."""
     planner = make_planner(robot.workspace, cup, description=robot.description)
     obs = robot.observe()
-    depth = workspace_depth(self_filter(obs, planner), obs, robot.workspace.crop)
+    depth = perceive(obs, planner, robot.workspace.crop).workspace
     found = segmenter.segment(obs.rgb, depth, obs.K, prompt)
     if not found and not search:
         seen = segmenter.segment(obs.rgb, depth, obs.K, "all objects")
@@ -297,16 +312,6 @@ def _true_targets(oracle: TwinOracle, prompt: str) -> set[int]:
     from policy.segmentation.prompt import match_catalogue, parse_prompt
 
     return match_catalogue(parse_prompt(prompt), oracle.catalogue())
-
-
-def workspace_depth(depth: np.ndarray, obs: RobotObservation, crop: np.ndarray) -> np.ndarray:
-    """The depth a segmenter gets: nothing outside the workspace box (0 = ignore); the
-    caller has removed the robot's own arm (:func:`self_filter`)."""
-    from sim.cloud import backproject
-
-    pts, _ = backproject(depth, obs.K, obs.cam_to_world)
-    inside = np.all((pts >= crop[0]) & (pts <= crop[1]), axis=1).reshape(depth.shape)
-    return np.where(inside, depth, 0.0).astype(np.float32)
 
 
 def instance_labels(instances: list[Instance], shape) -> np.ndarray:
@@ -427,8 +432,8 @@ def attempt(
     tf = robot.tf()
     timings["observe"] = time.perf_counter() - t
     t = time.perf_counter()
-    arm_free = self_filter(obs, planner)
-    depth = workspace_depth(arm_free, obs, crop)
+    seen = perceive(obs, planner, crop)  # one back-projection for the arm and the crop
+    arm_free, depth = seen.arm_free, seen.workspace
     instances = segmenter.segment(obs.rgb, depth, obs.K, cfg.prompt)
     memory.on_target = True
     if not instances and cfg.search and not memory.picked_targets:

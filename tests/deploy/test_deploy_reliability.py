@@ -422,3 +422,28 @@ def test_an_instance_over_no_true_object_is_credited_to_none():
     labels[:2] = 2
     assert credited_object(truth, labels, 1) == -1 and credited_object(truth, labels, 2) == 7
     assert credited_object(None, labels, 2) == 2  # a real robot: the instance itself
+
+
+def test_perception_removes_the_arm_and_keeps_the_workspace():
+    """One back-projection: pixels on the arm's spheres go, then what is outside the crop."""
+    from deploy.pick import perceive
+    from sim.cloud import backproject
+
+    h, w, f = 60, 80, 60.0
+    K = np.array([[f, 0, (w - 1) / 2], [0, f, (h - 1) / 2], [0, 0, 1.0]])
+    c2w = np.eye(4)
+    c2w[:3, :3] = np.diag([1.0, -1.0, -1.0])  # looking down from 1 m
+    c2w[2, 3] = 1.0
+    depth = np.full((h, w), 1.0, np.float32)  # the table plane z = 0
+    pts, _ = backproject(depth, K, c2w)
+    arm_c = np.array([[0.1, 0.0, 0.0]])
+    planner = SimpleNamespace(sphere_centres=lambda q: (arm_c[None], np.array([[0.05]])))
+    obs = SimpleNamespace(depth=depth, K=K, cam_to_world=c2w, joint_positions=np.zeros(8))
+    crop = np.array([[-0.3, -0.3, -0.01], [0.0, 0.3, 0.6]])
+    seen = perceive(obs, planner, crop, margin=0.02)
+    on_arm = (np.linalg.norm(pts - arm_c, axis=1) < 0.07).reshape(h, w)
+    assert on_arm.any() and (seen.arm_free[on_arm] == 0).all()
+    assert (seen.arm_free[~on_arm] == 1.0).all()
+    x, y = pts[:, 0].reshape(h, w), pts[:, 1].reshape(h, w)
+    inside = (x >= -0.3) & (x <= 0.0) & (np.abs(y) <= 0.3)
+    np.testing.assert_array_equal(seen.workspace > 0, inside & ~on_arm)
