@@ -5,7 +5,6 @@ from __future__ import annotations
 import json
 import logging
 import warnings
-from dataclasses import asdict
 from pathlib import Path
 
 import typer
@@ -125,7 +124,7 @@ def _real_robot(ros_config: Path | None, workspace: Path | None):
 
     cfg = load_ros2_config(ros_config)
     robot = Ros2Fetch(cfg, workspace=load_workspace(workspace))
-    meta = dict(ros2=asdict(cfg), sensing=dict(depth_model=cfg.depth_model))
+    meta = dict(ros2=cfg, sensing=dict(depth_model=cfg.depth_model))
     return robot, None, meta
 
 
@@ -161,7 +160,7 @@ def run_picks(
     or the video is opened. With ``overwrite`` an existing log is kept whole until the run
     ends and then replaced (see :class:`deploy.trial_log.TrialLogger`); stderr says so.
     """
-    from deploy.pick import PickConfig, first_look, pick_all
+    from deploy.pick import PickConfig, RunConfig, first_look, pick_all
     from deploy.sim_fetch import CalibrationError, SimFetch, TwinConfig
     from deploy.trial_log import TrialLogger
     from policy.segmentation import (
@@ -212,7 +211,6 @@ def run_picks(
         )
         robot = oracle = SimFetch(twin_cfg, cup)
         robot_meta = dict(
-            twin=asdict(twin_cfg),
             sensing=sensing_record(twin_cfg.depth_model),
             seed=seed,
             level=level,
@@ -244,25 +242,23 @@ def run_picks(
         search=search,
         give_up_after=None if give_up_after == 0 else give_up_after,  # 0: never give up
     )
-    meta = dict(
+    run = RunConfig(
         robot=robot_kind,
         robot_choice=robot_choice,
+        pick=cfg,
+        segmenter=seg_cfg,
+        cup=cup_name,
+        twin=None if oracle is None else robot.cfg,
+        ros2=robot_meta.pop("ros2", None),
+    )
+    meta = dict(
+        run=run.to_dict(),  # the whole run: deploy replay rebuilds it from this
+        robot=robot_kind,
         policy=policy,
         policy_checkpoint="none (analytic policy)",
         prompt=prompt,
         **robot_meta,
         workspace=robot.workspace.to_dict(),
-        segmenter=asdict(seg_cfg),
-        pick=dict(
-            policy=policy,
-            prompt=prompt,
-            max_attempts=max_attempts,
-            search=search,
-            top_k=cfg.top_k,
-            per_object=cfg.per_object,
-            load_points=cfg.load_points,
-            give_up_after=cfg.give_up_after,
-        ),
         cup=cup.to_dict(),
     )
     if video is not None:

@@ -545,6 +545,8 @@ class Ros2Fetch:
             rclpy.init()
         self._lock = threading.Lock()
         self._joints = JointStateCache()
+        self._js_stamp = 0  #: ns, stamp of the latest joint state (the robot's clock)
+        self._js_wall = time.monotonic()  #: when it arrived (monotonic s)
         self._recording: list[tuple[int, np.ndarray]] | None = None
         self._rgb: deque = deque(maxlen=6)
         self._depth: deque = deque(maxlen=6)
@@ -593,6 +595,7 @@ class Ros2Fetch:
         sample = rm.from_joint_state(from_ros_message(msg, "sensor_msgs/msg/JointState"))
         with self._lock:
             self._joints.update(sample)
+            self._js_stamp, self._js_wall = max(self._js_stamp, sample.stamp_ns), time.monotonic()
             if self._recording is not None and self._joints.has(self.joint_names):
                 self._recording.append((sample.stamp_ns, self._joints.positions(self.joint_names)))
 
@@ -628,6 +631,32 @@ class Ros2Fetch:
         done = threading.Event()
         future.add_done_callback(lambda _f: done.set())
         return done.wait(timeout_s) or future.done()
+
+    def _wait_result(self, future: Any, duration: float) -> str:
+        """Wait for a goal's result: "" once it came, else why it did not. The deadline,
+        ``duration + result_margin_s``, runs on the robot's clock (the stamps of its joint
+        states: a twin slower than real time gets its sim time), within three times that
+        in wall time; joint states that stop for ``result_margin_s`` mean the robot stopped
+        answering."""
+        cfg = self.cfg
+        done = threading.Event()
+        future.add_done_callback(lambda _f: done.set())
+        allowed = duration + cfg.result_margin_s
+        with self._lock:
+            t0 = self._js_stamp
+        wall_deadline = time.monotonic() + 3 * allowed
+        while not done.wait(0.02):
+            with self._lock:
+                stamp, seen = self._js_stamp, self._js_wall
+            now = time.monotonic()
+            if now - seen > cfg.result_margin_s:
+                return (
+                    f"no joint states for {now - seen:.1f} s while the trajectory ran: the "
+                    "robot stopped answering"
+                )
+            if (stamp - t0) / 1e9 > allowed or now > wall_deadline:
+                return f"no result within {allowed:.1f} s (trajectory + result_margin_s)"
+        return ""
 
     def _to_rclpy(self, msg: Any, target: Any) -> Any:
         return fill_message(target, msg, rclpy_message)
@@ -734,9 +763,10 @@ class Ros2Fetch:
                 self._goals[id(handle)] = handle
             try:
                 res = handle.get_result_async()
-                if not self._wait(res, traj.duration + cfg.result_margin_s):
+                late = self._wait_result(res, traj.duration)
+                if late:
                     handle.cancel_goal_async()
-                    return self._result(names, False, "no result in time: goal cancelled")
+                    return self._result(names, False, f"{late}: goal cancelled")
                 wrapped = res.result()
                 completed, reason = interpret_result(
                     wrapped.status, wrapped.result.error_code, wrapped.result.error_string
