@@ -635,8 +635,8 @@ class Ros2Fetch:
     def _wait_result(self, future: Any, duration: float) -> str:
         """Wait for a goal's result: "" once it came, else why it did not. The deadline,
         ``duration + result_margin_s``, runs on the robot's clock (the stamps of its joint
-        states: a twin slower than real time gets its sim time), within three times that
-        in wall time; joint states that stop for ``result_margin_s`` mean the robot stopped
+        states: a twin slower than real time gets its sim time), within ten times that in
+        wall time; joint states that stop for ``result_margin_s`` mean the robot stopped
         answering."""
         cfg = self.cfg
         done = threading.Event()
@@ -644,7 +644,7 @@ class Ros2Fetch:
         allowed = duration + cfg.result_margin_s
         with self._lock:
             t0 = self._js_stamp
-        wall_deadline = time.monotonic() + 3 * allowed
+        wall_deadline = time.monotonic() + 10 * allowed  # a twin 10x slower than real time
         while not done.wait(0.02):
             with self._lock:
                 stamp, seen = self._js_stamp, self._js_wall

@@ -466,6 +466,16 @@ class SimFetch:
         acc = np.gradient(v, times, axis=0) if len(times) > 2 else np.zeros_like(v)
         return ExecResult(JointTrajectory(self.joint_names, times, q, v, acc), completed, reason)
 
+    def drive_head(self, q: np.ndarray, v: np.ndarray | None = None) -> None:
+        """Drive the head (pan, tilt) towards ``q`` at velocity ``v`` from the next physics
+        step on; the target is kept when an arm trajectory stops."""
+        v = np.zeros(len(self._head_idx)) if v is None else v
+        joints = [self._joints[self._active[i]] for i in self._head_idx]
+        for j, i, qk, vk in zip(joints, self._head_idx, q, v, strict=True):
+            self._target[i] = float(qk)
+            j.set_drive_target(float(qk))
+            j.set_drive_velocity_target(float(vk))
+
     def wait(self, seconds: float) -> None:
         """Hold the current targets for ``seconds`` of simulated time (e.g. vacuum build-up)."""
         for _ in range(max(1, round(seconds / self.cfg.timestep))):

@@ -533,7 +533,7 @@ class TwinNode:
                     "(fault_abort_after_s)"
                 )
                 twin.stop()
-        sim_ns = int(round(twin.sim_time * 1e9))
+        sim_ns = twin.clock_start_ns + int(round(twin.sim_time * 1e9))
         if self._steps % self._every["clock"] == 0:
             msg = self._ros["rosgraph_msgs"].Clock()
             self._set_time(msg.clock, sim_ns)
@@ -639,7 +639,7 @@ class TwinNode:
                 f"injected fault: aborted {abort_after:.2f} s after the start (fault_abort_after_s)"
             )
         if stop:
-            _drive_head(twin, self._head_idx, q_now, np.zeros_like(q_now))
+            twin.drive_head(q_now)
             self._head_job = None
             if stop == "canceled":
                 job.finish("canceled", SUCCESSFUL, "canceled: the head holds where it stopped")
@@ -651,7 +651,7 @@ class TwinNode:
         v = np.array([np.interp(t, traj.times, traj.velocities[:, i]) for i in range(len(q_now))])
         if t >= traj.duration:
             v = np.zeros_like(v)
-        _drive_head(twin, self._head_idx, q, v)
+        twin.drive_head(q, v)
         if twin.sim_time - job.started < traj.duration:
             return
         why = tolerance_violation(self._head_joints, q_now, traj.positions[-1], job.tolerance)
@@ -682,7 +682,7 @@ class TwinNode:
         msg = self._tf_message(
             {self.ros_cfg.world_frame: self.twin.base_pose},
             self.cfg.table_frame,
-            self._stamp_ns(int(round(self.twin.sim_time * 1e9))),
+            self._stamp_ns(self.twin.clock_start_ns + int(round(self.twin.sim_time * 1e9))),
         )
         self._pub["tf_static"].publish(msg)
 
@@ -707,7 +707,7 @@ class TwinNode:
 
     def _publish_frame(self) -> None:
         twin, rc, sm = self.twin, self.ros_cfg, self._ros["sensor_msgs"]
-        sim_ns = int(round(twin.sim_time * 1e9))
+        sim_ns = twin.clock_start_ns + int(round(twin.sim_time * 1e9))
         obs = twin.observe()
         cam_in_base = self._base_inv @ obs.cam_to_world
         h, w = obs.depth.shape
@@ -751,17 +751,6 @@ class TwinNode:
 def _goal_msg(request: Any) -> Any:
     """The rosbags JointTrajectory of an rclpy FollowJointTrajectory goal."""
     return from_ros_message(request.trajectory, "trajectory_msgs/msg/JointTrajectory")
-
-
-def _drive_head(twin: SimFetch, head_idx: list[int], q: np.ndarray, v: np.ndarray) -> None:
-    """Set the head joints' drive targets. SimFetch has no head API: its joint targets
-    (``_target``, re-applied when an arm trajectory stops) must carry the head's too, or a
-    stopped arm would snap the head back."""
-    joints = twin.robot.get_active_joints()
-    for k, i in enumerate(head_idx):
-        twin._target[i] = float(q[k])
-        joints[i].set_drive_target(float(q[k]))
-        joints[i].set_drive_velocity_target(float(v[k]))
 
 
 def serve_twin(

@@ -22,7 +22,7 @@ def pytest_collection_modifyitems(config, items):
         "gpu": None if _has_cuda() else "needs a CUDA device",
         "ros": None
         if importlib.util.find_spec("rclpy")
-        else "needs rclpy (ROS 2); install the ros extra in a ROS 2 environment",
+        else "needs rclpy (ROS 2): run scripts/setup_ros.sh",
         "hardware": None
         if os.environ.get("SIMSUCTION_HARDWARE") == "1"
         else "needs real hardware; set SIMSUCTION_HARDWARE=1",

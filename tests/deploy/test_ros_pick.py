@@ -1,0 +1,67 @@
+"""``deploy pick-all --robot ros2`` against the twin served on a live ROS 2 graph: the same
+loop through Ros2Fetch, in this process, and the twin in ``deploy twin-node`` (loopback,
+a domain of its own). It must clear the small scene with the outcomes the direct twin has
+for the same seed, and log the same topics."""
+
+from __future__ import annotations
+
+import pytest
+import yaml
+
+from deploy.cli import run_picks
+from deploy.trial_log import read_trials
+from tests.deploy.test_ros_live import TwinNodeProcess, _ros_env
+
+pytest.importorskip("rclpy", reason="needs rclpy: run scripts/setup_ros.sh")
+pytestmark = pytest.mark.ros
+
+SEED, OBJECTS = 1, 2
+
+
+def _run(tmp_path, name: str, **kw) -> tuple[dict, object]:
+    log = tmp_path / f"{name}.mcap"
+    res = run_picks(
+        prompt="all objects",
+        policy="analytic",
+        seed=SEED,
+        num_objects=OBJECTS,
+        level="1",
+        max_attempts=6,
+        log_path=log,
+        video=None,
+        search=False,
+        cup_name="bellows_15mm",
+        quiet=True,
+        **kw,
+    )
+    return res, read_trials(log)
+
+
+def test_pick_all_over_ros2_matches_the_direct_twin(tmp_path, monkeypatch):
+    direct, direct_log = _run(tmp_path, "direct", robot_kind="sim")
+    # 2 camera frames per simulated second: on a CPU the renderer, not the physics, sets
+    # how fast the node's clock runs
+    node = TwinNodeProcess(
+        "--scene", str(SEED), "--num-objects", str(OBJECTS), "--level", "1", "--camera-hz", "2"
+    )
+    try:
+        for k, v in _ros_env().items():
+            monkeypatch.setenv(k, v)
+        ws = tmp_path / "workspace.yaml"
+        ws.write_text(yaml.safe_dump(node.info["workspace"]))
+        ros, ros_log = _run(tmp_path, "ros", robot_kind="ros2", workspace=ws)
+    finally:
+        node.stop()
+    assert direct["successes"] >= 1, direct
+    # the same attempts with the same outcomes, and the scene cleared of what was picked
+    outcome = [(a["success"], a["reason"]) for a in direct["per_attempt"]]
+    assert [(a["success"], a["reason"]) for a in ros["per_attempt"]] == outcome, (direct, ros)
+    assert ros["robot"] == "ros2" and ros_log.metadata["run"]["robot"] == "ros2"
+    assert ros_log.metadata["run"]["twin"] is None  # nothing but the robot's sensors
+    # the same log structure: topics (but the renderer's masks, which only the twin has),
+    # and per attempt the same kinds of records
+    assert set(ros_log.topics) == set(direct_log.topics) - {"/head_camera/seg/image_raw"}
+    assert len(ros_log.attempts) == len(direct_log.attempts)
+    for a, b in zip(ros_log.attempts, direct_log.attempts, strict=True):
+        assert (a.planned is None) == (b.planned is None) and a.success == b.success
+        assert a.observation.depth.shape == b.observation.depth.shape
