@@ -43,7 +43,8 @@ def _pick(robot: str, seed: int, n: int, log: Path, env: dict) -> tuple[dict, fl
 def _via_ros(seed: int, n: int, log: Path, domain: int) -> tuple[dict, float]:
     env = _env(domain)
     node = subprocess.Popen(
-        [DEPLOY, "twin-node", "--scene", str(seed), "--num-objects", str(n), "--json"],
+        [DEPLOY, "twin-node", "--scene", str(seed), "--num-objects", str(n), "--json"]
+        + ["--camera-hz", "2"],
         env=env,
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
