@@ -19,8 +19,8 @@ import warnings
 import numpy as np
 
 from deploy.pick import PickConfig, pick_all, to_policy_observation
-from deploy.planner import CollisionScene, PickPlan, make_planner
-from deploy.sim_fetch import SimFetch, TwinConfig
+from deploy.planning.planner import CollisionScene, PickPlan, make_planner
+from deploy.robot.twin import SimFetch, TwinConfig
 from policy.layer import LayerConfig, predict
 from policy.policies import get_policy
 from policy.surface import instance_ids

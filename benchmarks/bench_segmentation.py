@@ -49,8 +49,8 @@ def frame_path(root: Path, preset: str, seed: int) -> Path:
 def make_frame(preset: str, seed: int, out: Path) -> None:
     """Build the twin scene, observe once, save what the segmenter gets and the truth."""
     from deploy.pick import perceive
-    from deploy.planner import make_planner
-    from deploy.sim_fetch import SimFetch, TwinConfig
+    from deploy.planning.planner import make_planner
+    from deploy.robot.twin import SimFetch, TwinConfig
     from sim.files import atomic_open
     from sim.suction.cup import load_cup
 
@@ -75,10 +75,10 @@ def make_frame(preset: str, seed: int, out: Path) -> None:
 def frame_from_log(mcap: Path, out: Path) -> None:
     """The first frame of a pick-all log (the scene before any pick), made what the loop's
     segmenter got: the arm filtered with the twin's collision spheres, the workspace crop."""
+    from deploy.log.replay import logged_workspace
+    from deploy.log.trial_log import read_trials
     from deploy.pick import perceive
-    from deploy.planner import make_planner
-    from deploy.replay import logged_workspace
-    from deploy.trial_log import read_trials
+    from deploy.planning.planner import make_planner
     from sim.files import atomic_open
     from sim.suction.cup import load_cup
 

@@ -109,7 +109,7 @@ def choose_robot(kind: str, ros_config: Path | None = None) -> tuple[str, str]:
     twin."""
     if kind != "auto":
         return kind, f"--robot {kind}"
-    from deploy.ros2_fetch import fetch_on_graph, load_ros2_config
+    from deploy.ros.ros2_fetch import fetch_on_graph, load_ros2_config
 
     found, why = fetch_on_graph(load_ros2_config(ros_config), AUTO_TIMEOUT_S)
     kind = "ros2" if found else "sim"
@@ -120,7 +120,7 @@ def choose_robot(kind: str, ros_config: Path | None = None) -> tuple[str, str]:
 def _real_robot(ros_config: Path | None, workspace: Path | None):
     """A Fetch over ROS 2 (no oracle: nothing but its sensors), and what the log says of it."""
     from deploy.robot.workspace import load_workspace
-    from deploy.ros2_fetch import Ros2Fetch, load_ros2_config
+    from deploy.ros.ros2_fetch import Ros2Fetch, load_ros2_config
 
     cfg = load_ros2_config(ros_config)
     robot = Ros2Fetch(cfg, workspace=load_workspace(workspace))
@@ -158,11 +158,11 @@ def run_picks(
     ``give_up_after``: failed grasps before an object is left, 0 for never. Everything is
     checked (:func:`check_run`, then the prompt against the built scene) before the log
     or the video is opened. With ``overwrite`` an existing log is kept whole until the run
-    ends and then replaced (see :class:`deploy.trial_log.TrialLogger`); stderr says so.
+    ends and then replaced (see :class:`deploy.log.trial_log.TrialLogger`); stderr says so.
     """
+    from deploy.log.trial_log import TrialLogger
     from deploy.pick import PickConfig, RunConfig, first_look, pick_all
-    from deploy.sim_fetch import CalibrationError, SimFetch, TwinConfig
-    from deploy.trial_log import TrialLogger
+    from deploy.robot.twin import CalibrationError, SimFetch, TwinConfig
     from policy.segmentation import (
         SegmenterConfig,
         default_segmenter_name,
@@ -487,14 +487,14 @@ def report(
     complete attempts (with a warning); a missing file, a non-MCAP or non-trial file, or an
     unwritable --out is an error; a log given twice is counted once."""
     _setup_logging()
-    from deploy.report import (
+    from deploy.log.report import (
         OUT_FILES,
         format_report,
         report_json,
         trial_report,
         write_report_files,
     )
-    from deploy.trial_log import TrialLogError, check_trial_path
+    from deploy.log.trial_log import TrialLogError, check_trial_path
     from sim.files import check_output_dir, check_output_file
 
     try:
@@ -534,7 +534,7 @@ def replay(
 ) -> None:
     """Re-run the policy on each logged observation and compare the grasp ranking."""
     _setup_logging()
-    from deploy.replay import format_replay, replay_log
+    from deploy.log.replay import format_replay, replay_log
 
     try:
         res = replay_log(file, execute=execute, top=top)
@@ -587,9 +587,9 @@ def twin_node(
     ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST)."""
     _setup_logging(verbose)
     if not verbose:
-        logging.getLogger("deploy.twin_node").setLevel(logging.INFO)
-    from deploy.sim_fetch import CalibrationError, TwinConfig
-    from deploy.twin_node import TwinNodeConfig, serve_twin
+        logging.getLogger("deploy.ros.twin_node").setLevel(logging.INFO)
+    from deploy.robot.twin import CalibrationError, TwinConfig
+    from deploy.ros.twin_node import TwinNodeConfig, serve_twin
 
     if level not in LEVELS:
         _fail(ConfigError(f"--level {level!r}: choose one of {', '.join(LEVELS)}"))

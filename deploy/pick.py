@@ -23,7 +23,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from deploy.planner import CollisionScene, PickPlan, PlanConfig, Planner, make_planner
+from deploy.planning.planner import CollisionScene, PickPlan, PlanConfig, Planner, make_planner
 from deploy.types import (
     AttemptRecord,
     ExecResult,
@@ -44,8 +44,8 @@ from sim.errors import ConfigError
 from sim.suction.cup import CupSpec
 
 if TYPE_CHECKING:
-    from deploy.ros2_fetch import Ros2Config
-    from deploy.sim_fetch import TwinConfig
+    from deploy.robot.twin import TwinConfig
+    from deploy.ros.ros2_fetch import Ros2Config
 
 log = logging.getLogger(__name__)
 
@@ -103,8 +103,8 @@ class RunConfig:
 
     @classmethod
     def from_dict(cls, data: dict, where: str = "run") -> RunConfig:
-        from deploy.ros2_fetch import Ros2Config
-        from deploy.sim_fetch import TwinConfig
+        from deploy.robot.twin import TwinConfig
+        from deploy.ros.ros2_fetch import Ros2Config
         from sim.dataclass_io import from_dict
 
         return from_dict(cls, data, where, dict(TwinConfig=TwinConfig, Ros2Config=Ros2Config))

@@ -2,7 +2,7 @@
 
 Everything here is plain data (numpy arrays, named dataclasses) in SI units and the world
 frame of DESIGN.md (z up, quaternions wxyz). ROS messages and MCAP are a boundary concern
-(:mod:`deploy.ros_msgs`, :mod:`deploy.trial_log`).
+(:mod:`deploy.ros.messages`, :mod:`deploy.log.trial_log`).
 """
 
 from __future__ import annotations
@@ -117,8 +117,8 @@ class ExecResult:
 
 
 class Robot(Protocol):
-    """What the pick loop uses of a robot, twin (:class:`deploy.sim_fetch.SimFetch`) or real
-    (:class:`deploy.ros2_fetch.Ros2Fetch`), and nothing more. Poses are in the workspace's
+    """What the pick loop uses of a robot, twin (:class:`deploy.robot.twin.SimFetch`) or real
+    (:class:`deploy.ros.ros2_fetch.Ros2Fetch`), and nothing more. Poses are in the workspace's
     table frame (:mod:`deploy.robot.workspace`); times are the robot's clock."""
 
     joint_names: list[str]  #: the planned joints (torso + arm), in trajectory order
@@ -131,7 +131,7 @@ class Robot(Protocol):
 
     def execute(self, traj: JointTrajectory) -> ExecResult:
         """Follow ``traj``; refuse it before any motion when
-        :func:`deploy.limits.check_trajectory` does (the one check, from the state now)."""
+        :func:`deploy.planning.limits.check_trajectory` does (the one check, from the state now)."""
         ...
 
     def set_vacuum(self, on: bool) -> None: ...

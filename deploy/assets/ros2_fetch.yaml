@@ -1,4 +1,4 @@
-# ROS 2 interfaces of a Fetch with the suction end-effector, for deploy.ros2_fetch.Ros2Fetch.
+# ROS 2 interfaces of a Fetch with the suction end-effector, for deploy.ros.ros2_fetch.Ros2Fetch.
 # Every key is optional in a user file: load_ros2_config(path) puts that file's keys over
 # these defaults. Units: metres, radians, seconds.
 

@@ -1,7 +1,7 @@
 """The suction Fetch described once, as data (``deploy/assets/fetch_suction.yaml``).
 
 Everything that knows about the robot reads this one description: the kinematics (frames,
-planned joints), the limits and the one trajectory check (:func:`deploy.limits.
+planned joints), the limits and the one trajectory check (:func:`deploy.planning.limits.
 check_trajectory`, called by every robot's ``execute``), the planner (collision spheres,
 velocity scale), the twin (tuck pose, joints) and the ROS 2 adapter (controller joints,
 start tolerance). A different robot or end effector is a different YAML file.
@@ -71,9 +71,9 @@ class RobotDescription:
     source: str = ""  #: the file it was read from
 
     def limits(self, names: tuple[str, ...] | list[str] | None = None):
-        """:class:`deploy.limits.RobotLimits` of ``names`` (default: the arm joints), the
+        """:class:`deploy.planning.limits.RobotLimits` of ``names`` (default: the arm joints), the
         torso floor applied."""
-        from deploy.limits import RobotLimits
+        from deploy.planning.limits import RobotLimits
 
         names = tuple(self.arm_joints if names is None else names)
         unknown = [n for n in names if n not in self.joints]

@@ -3,7 +3,7 @@
 The loop, the planner and the logs work in the *table frame*: origin at the centre of the
 table top, z up, x away from the robot. A :class:`Workspace` places the robot's base in it
 and says where the table, the drop box and the arm's rest pose are. The twin builds its
-own from its scene (:attr:`deploy.sim_fetch.SimFetch.workspace`); a real robot reads one
+own from its scene (:attr:`deploy.robot.twin.SimFetch.workspace`); a real robot reads one
 from YAML (:func:`load_workspace`; the shipped ``deploy/assets/workspace.yaml`` is the
 twin's default layout: a Fetch 0.58 m behind the centre of a 0.8 m square table whose top
 is 0.72 m above the floor), and the ROS 2 adapter turns base-frame transforms into it.

@@ -8,7 +8,7 @@ import pytest
 @pytest.fixture(scope="module")
 def twin():
     """A small twin scene (3 level-1 objects on the table)."""
-    from deploy.sim_fetch import SimFetch, TwinConfig
+    from deploy.robot.twin import SimFetch, TwinConfig
 
     warnings.filterwarnings("ignore")
     return SimFetch(TwinConfig(seed=2, num_objects=3, level="1"))

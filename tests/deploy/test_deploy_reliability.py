@@ -15,15 +15,15 @@ import pytest
 from mcap.writer import Writer as McapWriter
 from typer.testing import CliRunner
 
-from deploy import ros_msgs as rm
-from deploy import trial_log
 from deploy.cli import app
-from deploy.fetch_model import FETCH
+from deploy.log import trial_log
+from deploy.log.replay import replay_log, same_top
+from deploy.log.report import trial_report
+from deploy.log.trial_log import TOPIC_OUTCOME, TrialLogger, read_trials
 from deploy.pick import PickConfig, order_for_picking, pick_all
-from deploy.replay import replay_log, same_top
-from deploy.report import trial_report
+from deploy.robot.fetch_model import FETCH
 from deploy.robot.workspace import Workspace
-from deploy.trial_log import TOPIC_OUTCOME, TrialLogger, read_trials
+from deploy.ros import messages as rm
 from deploy.types import AttemptRecord, RobotObservation
 from sim.errors import ConfigError
 from sim.grasp import Grasps
@@ -161,7 +161,7 @@ REFUSED = [
 def test_refused_run_leaves_the_existing_log_byte_identical(
     tmp_path, monkeypatch, command, args, option, twin
 ):
-    monkeypatch.setattr("deploy.sim_fetch.SimFetch", twin)
+    monkeypatch.setattr("deploy.robot.twin.SimFetch", twin)
     log = _log(tmp_path / "old.mcap")
     before = log.read_bytes()
     # --overwrite in every case but the last: the refusal must come from the bad argument,

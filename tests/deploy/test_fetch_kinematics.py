@@ -9,9 +9,9 @@ import pytest
 import pytorch_kinematics as pk
 import torch
 
-from deploy.fetch_model import FETCH, FLANGE_X, TIP_LINK, suction_fetch
-from deploy.kinematics import FetchKinematics
-from deploy.limits import LimitError, check_trajectory
+from deploy.planning.kinematics import FetchKinematics
+from deploy.planning.limits import LimitError, check_trajectory
+from deploy.robot.fetch_model import FETCH, FLANGE_X, TIP_LINK, suction_fetch
 from deploy.types import JointTrajectory
 from sim.suction.cup import load_cup
 

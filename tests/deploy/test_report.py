@@ -8,8 +8,8 @@ import json
 import numpy as np
 import pytest
 
-from deploy.report import format_report, trial_report, write_report_files
-from deploy.trial_log import TrialLogger
+from deploy.log.report import format_report, trial_report, write_report_files
+from deploy.log.trial_log import TrialLogger
 from deploy.types import AttemptRecord, RobotObservation
 
 

@@ -9,14 +9,14 @@ import numpy as np
 import pytest
 import yaml
 
-from deploy.fetch_model import ARM_JOINTS, FETCH, suction_fetch
-from deploy.limits import LimitError, check_trajectory
+from deploy.planning.limits import LimitError, check_trajectory
 from deploy.robot.description import (
     DEFAULT_DESCRIPTION,
     DescriptionError,
     load_description,
     parse_description,
 )
+from deploy.robot.fetch_model import ARM_JOINTS, FETCH, suction_fetch
 from deploy.robot.workspace import Workspace, WorkspaceError, load_workspace
 from deploy.types import JointTrajectory
 from sim.suction.cup import load_cup

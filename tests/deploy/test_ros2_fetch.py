@@ -10,9 +10,9 @@ import numpy as np
 import pytest
 from rosbags.interfaces import Nodetype
 
-from deploy import ros_msgs as rm
-from deploy.fetch_model import FETCH
-from deploy.ros2_fetch import (
+from deploy.robot.fetch_model import FETCH
+from deploy.ros import messages as rm
+from deploy.ros.ros2_fetch import (
     DEFAULT_CONFIG,
     RCLPY_MISSING,
     JointStateCache,
@@ -292,7 +292,7 @@ class _Offline(Ros2Fetch):
 def test_ros2fetch_refuses_exactly_what_the_twin_refuses():
     """The one check: the same trajectories refused, for the same reason, by the twin's
     limits and by the ROS 2 adapter, jerk and the torso floor included."""
-    from deploy.limits import LimitError, check_trajectory
+    from deploy.planning.limits import LimitError, check_trajectory
 
     q0 = np.array(FETCH.tuck)
     t = np.linspace(0.0, 2.0, 121)

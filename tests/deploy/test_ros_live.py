@@ -109,7 +109,7 @@ def ros_env():
 @pytest.fixture(scope="module")
 def robot(node, ros_env):
     from deploy.robot.workspace import Workspace
-    from deploy.ros2_fetch import Ros2Fetch, load_ros2_config
+    from deploy.ros.ros2_fetch import Ros2Fetch, load_ros2_config
 
     cfg = replace(load_ros2_config(), result_margin_s=4.0, server_timeout_s=5.0)
     r = Ros2Fetch(cfg, workspace=Workspace.from_dict(node.info["workspace"]))
@@ -176,13 +176,13 @@ def _pose(yaw: float, xyz) -> np.ndarray:
 
 
 def _tf_msg(parent: str, child: str, pose: np.ndarray, stamp_ns: int):
-    from deploy import ros_msgs as rm
+    from deploy.ros import messages as rm
 
     return rm.TFMessage(transforms=[rm.to_transform_stamped(pose, child, parent, stamp_ns)])
 
 
 def test_tf_buffer_composes_static_and_interpolated_dynamic_transforms():
-    from deploy.ros2_fetch import TfBuffer
+    from deploy.ros.ros2_fetch import TfBuffer
 
     tf = TfBuffer()
     base = _pose(0.3, [-0.58, 0.0, -0.72])
@@ -204,7 +204,7 @@ def test_tf_buffer_composes_static_and_interpolated_dynamic_transforms():
 
 
 def test_tf_buffer_forgets_old_samples():
-    from deploy.ros2_fetch import TfBuffer
+    from deploy.ros.ros2_fetch import TfBuffer
 
     tf = TfBuffer(cache_s=1.0)
     for k in range(5):
@@ -215,7 +215,7 @@ def test_tf_buffer_forgets_old_samples():
 
 
 def _goal(names, times, positions, velocities=None):
-    from deploy import ros_msgs as rm
+    from deploy.ros import messages as rm
 
     t = np.asarray(times, float)
     q = np.asarray(positions, float)
@@ -229,7 +229,7 @@ def _goal(names, times, positions, velocities=None):
 
 
 def test_goal_trajectory_reorders_joints_and_fills_velocities():
-    from deploy.twin_node import INVALID_GOAL, INVALID_JOINTS, SUCCESSFUL, goal_trajectory
+    from deploy.ros.twin_node import INVALID_GOAL, INVALID_JOINTS, SUCCESSFUL, goal_trajectory
 
     msg = _goal(["b", "a"], [0.0, 1.0, 2.0], [[0.0, 1.0], [1.0, 1.5], [2.0, 2.0]])
     traj, code, why = goal_trajectory(msg, ["a", "b"])
@@ -247,7 +247,7 @@ def test_goal_trajectory_reorders_joints_and_fills_velocities():
 
 
 def test_goal_tolerances_and_violations():
-    from deploy.twin_node import goal_tolerances, sibling_topic, tolerance_violation
+    from deploy.ros.twin_node import goal_tolerances, sibling_topic, tolerance_violation
 
     def JT(name: str, position: float):  # control_msgs/JointTolerance's fields read
         return SimpleNamespace(name=name, position=position, velocity=0.0, acceleration=0.0)
@@ -271,7 +271,7 @@ def test_goal_tolerances_and_violations():
 
 @pytest.mark.ros
 def test_observe_matches_the_twins_frame(node, robot):
-    from deploy.ros2_fetch import RosTimeoutError
+    from deploy.ros.ros2_fetch import RosTimeoutError
 
     try:
         obs = robot.observe()
@@ -303,7 +303,7 @@ def test_observe_matches_the_twins_frame(node, robot):
 
 @pytest.mark.ros
 def test_camera_that_stops_is_a_timeout_not_a_hang(node, robot):
-    from deploy.ros2_fetch import RosTimeoutError
+    from deploy.ros.ros2_fetch import RosTimeoutError
 
     _set_parameter("fault_camera_paused", True)
     cfg, robot.cfg = robot.cfg, replace(robot.cfg, observe_timeout_s=1.5)
@@ -363,7 +363,7 @@ def test_goal_tolerances_are_checked_when_the_goal_gives_them(robot):
     from control_msgs.msg import JointTolerance
     from rclpy.action import ActionClient
 
-    from deploy import ros_msgs as rm
+    from deploy.ros import messages as rm
 
     client = ActionClient(robot._node, FollowJointTrajectory, robot.cfg.arm_action)
     try:
@@ -396,8 +396,8 @@ def test_goal_tolerances_are_checked_when_the_goal_gives_them(robot):
 
 @pytest.mark.ros
 def test_head_controller_follows_and_the_camera_moves_with_it(robot):
-    from deploy import ros_msgs as rm
-    from deploy.ros2_fetch import from_ros_message
+    from deploy.ros import messages as rm
+    from deploy.ros.ros2_fetch import from_ros_message
 
     with robot._lock:
         pan0, tilt0 = robot._joints.positions(["head_pan_joint", "head_tilt_joint"])
@@ -459,7 +459,7 @@ def test_vacuum_seals_on_an_object_and_lets_go(node, robot):
     """A pick's first half over ROS: plan onto the top of an object the camera sees, press
     the cup on it with the vacuum on: the seal is sensed, holds through the lift, and is
     gone once the vacuum is off."""
-    from deploy.planner import make_planner
+    from deploy.planning.planner import make_planner
     from deploy.robot.workspace import Workspace
     from sim.suction.cup import load_cup
 
@@ -511,7 +511,7 @@ def test_vacuum_seals_on_an_object_and_lets_go(node, robot):
 
 @pytest.mark.ros
 def test_node_killed_mid_trajectory_is_an_error_not_a_hang(node, robot):
-    from deploy.ros2_fetch import RosTimeoutError
+    from deploy.ros.ros2_fetch import RosTimeoutError
 
     traj = _move(robot, "shoulder_pan_joint", 0.1, duration=2.0)
     out: dict = {}

@@ -1,4 +1,4 @@
-"""Conversions of deploy.ros_msgs, each round-tripped through CDR bytes of the Jazzy types."""
+"""Conversions of deploy.ros.messages, each round-tripped through CDR bytes of the Jazzy types."""
 
 from __future__ import annotations
 
@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from deploy import ros_msgs as rm
+from deploy.ros import messages as rm
 from deploy.types import JointTrajectory
 
 

@@ -9,7 +9,7 @@ import pytest
 import yaml
 
 from deploy.cli import run_picks
-from deploy.trial_log import read_trials
+from deploy.log.trial_log import read_trials
 from tests.deploy.test_ros_live import TwinNodeProcess, _ros_env
 
 pytest.importorskip("rclpy", reason="needs rclpy: run scripts/setup_ros.sh")

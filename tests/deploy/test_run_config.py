@@ -7,10 +7,10 @@ import json
 
 import pytest
 
+from deploy.log.replay import logged_run
 from deploy.pick import PickConfig, RunConfig
-from deploy.planner import PlanConfig
-from deploy.replay import logged_run
-from deploy.sim_fetch import CalibrationError, TwinConfig
+from deploy.planning.planner import PlanConfig
+from deploy.robot.twin import CalibrationError, TwinConfig
 from policy.layer import LayerConfig
 from policy.segmentation.base import SegmenterConfig
 from sim.errors import ConfigError

@@ -20,9 +20,8 @@ from mcap_ros2.decoder import DecoderFactory
 from rosbags.highlevel import AnyReader
 from scipy.spatial.transform import Rotation
 
-from deploy import ros_msgs as rm
-from deploy import trial_log
-from deploy.trial_log import (
+from deploy.log import trial_log
+from deploy.log.trial_log import (
     FOXGLOVE_LAYOUT,
     TOPIC_DEPTH,
     TOPIC_DEPTH_INFO,
@@ -39,6 +38,7 @@ from deploy.trial_log import (
     TrialLogger,
     read_trials,
 )
+from deploy.ros import messages as rm
 from deploy.types import AttemptRecord, JointTrajectory, RobotObservation, VacuumEvent
 from sim.errors import SimError
 
@@ -514,7 +514,7 @@ def test_foxglove_layout_shows_the_logs_topics():
         if index is not None:
             assert int(index) < len(value), path
     # one series per planned joint of the Fetch, labelled with its name, in its order
-    from deploy.fetch_model import ARM_JOINTS
+    from deploy.robot.fetch_model import ARM_JOINTS
 
     assert FETCH_JOINTS == ARM_JOINTS
     series = [s for p, c in panels.items() if p.startswith("Plot!") for s in c["paths"]]

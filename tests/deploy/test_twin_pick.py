@@ -12,9 +12,9 @@ import sapien
 from typer.testing import CliRunner
 
 from deploy.cli import app
+from deploy.log.trial_log import read_trials
 from deploy.pick import PickConfig, pick_all, plan_first
-from deploy.planner import CollisionScene, PickPlan, PlanFailure, Planner
-from deploy.trial_log import read_trials
+from deploy.planning.planner import CollisionScene, PickPlan, PlanFailure, Planner
 from sim.grasp import Grasps, frame_from_approach
 
 runner = CliRunner()
@@ -87,8 +87,8 @@ def test_stop_halts_the_twin_at_once(twin):
 
 
 def test_seal_broken_mid_lift_is_detected_and_logged(tmp_path):
-    from deploy.sim_fetch import SimFetch, TwinConfig
-    from deploy.trial_log import TrialLogger
+    from deploy.log.trial_log import TrialLogger
+    from deploy.robot.twin import SimFetch, TwinConfig
 
     robot = SimFetch(TwinConfig(seed=1, num_objects=3, level="1"))
     for o in robot.objects.values():  # far beyond what 20 N lift: every seal must break
@@ -275,7 +275,7 @@ def test_the_sim_segmenter_matches_the_catalogue_and_reads_renderer_masks():
 
 
 def test_carried_object_is_raised_clear_of_the_table(twin):
-    from deploy.planner import PlanConfig
+    from deploy.planning.planner import PlanConfig
 
     top = frame_from_approach(np.array([[0.0, 0.0, -1.0]]))
     oid = next(iter(twin.objects))

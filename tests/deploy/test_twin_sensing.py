@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from deploy.sim_fetch import CalibrationError
+from deploy.robot.twin import CalibrationError
 from sim.camera import CARMINE_109
 from sim.cloud import backproject
 

@@ -19,7 +19,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from deploy.fetch_model import ARM_JOINTS, TIP_LINK, FetchModel
+from deploy.robot.fetch_model import ARM_JOINTS, TIP_LINK, FetchModel
 
 
 @dataclass

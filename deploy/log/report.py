@@ -17,7 +17,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from deploy.trial_log import TrialLogError, read_trials
+from deploy.log.trial_log import TrialLogError, read_trials
 from sim.files import atomic_write_bytes
 
 OUT_FILES = ("report.md", "report.csv", "success_rate.png")  #: what ``--out`` receives

@@ -1,7 +1,7 @@
 """Pure conversions between the deploy types and ROS 2 Jazzy messages.
 
 Messages are the ``rosbags`` typestore classes of ROS 2 Jazzy (:data:`TYPESTORE`); they have
-the same fields as rclpy's, so :mod:`deploy.ros2_fetch` copies rclpy messages to and from
+the same fields as rclpy's, so :mod:`deploy.ros.ros2_fetch` copies rclpy messages to and from
 these before calling anything here. Every ``to_*`` function has a ``from_*`` inverse, and the
 pair round-trips through CDR bytes (:func:`serialize` / :func:`deserialize`).
 

@@ -3,7 +3,7 @@
 ``rclpy`` does not come from pip: it is imported lazily when :class:`Ros2Fetch` is built,
 and its absence raises :class:`RosUnavailableError`. Everything that can be pure is pure
 and tested without ROS: the configuration (:func:`load_ros2_config`), the adapters that
-copy rclpy messages to and from the ``rosbags`` Jazzy messages of :mod:`deploy.ros_msgs`
+copy rclpy messages to and from the ``rosbags`` Jazzy messages of :mod:`deploy.ros.messages`
 (:func:`from_ros_message`, :func:`fill_message`), joint-state merging, colour/depth frame
 matching, trajectory checks against the joint limits and the reading of action results.
 
@@ -29,10 +29,10 @@ import numpy as np
 import yaml
 from rosbags.interfaces import Nodetype
 
-from deploy import ros_msgs as rm
-from deploy.limits import LimitError, check_trajectory
+from deploy.planning.limits import LimitError, check_trajectory
 from deploy.robot.description import RobotDescription, load_description
 from deploy.robot.workspace import Workspace, load_workspace
+from deploy.ros import messages as rm
 from deploy.types import (
     ExecResult,
     JointTrajectory,
@@ -42,7 +42,7 @@ from deploy.types import (
 )
 from sim.errors import SimError
 
-DEFAULT_CONFIG = Path(__file__).parent / "assets" / "ros2_fetch.yaml"
+DEFAULT_CONFIG = Path(__file__).resolve().parents[1] / "assets" / "ros2_fetch.yaml"
 RCLPY_MISSING = (
     "rclpy not found: run scripts/setup_ros.sh (ROS 2 Jazzy's rclpy from PyPI into the "
     "project's venv, plus control_msgs and tf2_msgs built from their definitions)"
@@ -792,7 +792,7 @@ class Ros2Fetch:
 
     def execute(self, traj: JointTrajectory) -> ExecResult:
         """Run ``traj`` (arm + torso) on the controller; refused (completed=False, nothing
-        sent) where the twin refuses it: :func:`deploy.limits.check_trajectory` against
+        sent) where the twin refuses it: :func:`deploy.planning.limits.check_trajectory` against
         the robot description, from the current joint state."""
         try:
             check_trajectory(traj, self.limits, start=self.joint_positions())

@@ -1,8 +1,8 @@
 """The twin served as a ROS 2 node with a real Fetch's interfaces (``deploy twin-node``).
 
-A :class:`deploy.sim_fetch.SimFetch` behind the topics and actions a Fetch with the suction
+A :class:`deploy.robot.twin.SimFetch` behind the topics and actions a Fetch with the suction
 end effector exposes, named as in ``deploy/assets/ros2_fetch.yaml`` (what
-:class:`deploy.ros2_fetch.Ros2Fetch` reads), so the adapter is tested against a live graph:
+:class:`deploy.ros.ros2_fetch.Ros2Fetch` reads), so the adapter is tested against a live graph:
 
 - ``/joint_states`` (sensor_msgs/JointState: torso, head and arm joints), ``/clock``
   (rosgraph_msgs/Clock: sim time);
@@ -50,8 +50,8 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from deploy import ros_msgs as rm
-from deploy.ros2_fetch import (
+from deploy.ros import messages as rm
+from deploy.ros.ros2_fetch import (
     Ros2Config,
     RosUnavailableError,
     fill_message,
@@ -63,7 +63,7 @@ from deploy.types import JointTrajectory
 from sim.errors import ConfigError
 
 if TYPE_CHECKING:
-    from deploy.sim_fetch import SimFetch, TwinConfig
+    from deploy.robot.twin import SimFetch, TwinConfig
 
 log = logging.getLogger(__name__)
 
@@ -287,7 +287,7 @@ class TwinNode:
         active = twin.robot.get_active_joints()
         self._joint_names = [j.name for j in active]
         self._arm_joints = list(twin.joint_names)
-        from deploy.fetch_model import HEAD_JOINTS
+        from deploy.robot.fetch_model import HEAD_JOINTS
 
         self._head_joints = list(HEAD_JOINTS)
         self._head_idx = [self._joint_names.index(n) for n in self._head_joints]
@@ -596,8 +596,8 @@ class TwinNode:
 
     # ----------------------------------------------------------------- head
     def _start_head(self, job: _Goal) -> None:
-        from deploy.fetch_model import FETCH
-        from deploy.limits import LimitError, check_trajectory
+        from deploy.planning.limits import LimitError, check_trajectory
+        from deploy.robot.fetch_model import FETCH
 
         if self._head_job is not None:
             self._head_job.finish("aborted", INVALID_GOAL, "preempted by a newer goal")
@@ -764,7 +764,7 @@ def serve_twin(
     twin-node``). Errors in the settings are raised before anything is built."""
     import signal
 
-    from deploy.sim_fetch import SimFetch
+    from deploy.robot.twin import SimFetch
     from sim.depth_model import check_depth_model
     from sim.suction.cup import load_cup
 

@@ -2,7 +2,7 @@
 
 World: a floor, a table whose top is the world's z = 0 (the clutter generator's ground),
 the settled clutter (on the table, or in a bin on it), a drop box on the floor beside the
-table, and the Fetch with the 1.5 cm bellows cup (:mod:`deploy.fetch_model`) standing on
+table, and the Fetch with the 1.5 cm bellows cup (:mod:`deploy.robot.fetch_model`) standing on
 the floor in front of the table. The head camera renders with the PrimeSense Carmine 1.09
 intrinsics from the URDF's optical frame.
 
@@ -26,7 +26,9 @@ import sapien.physx as physx
 import sapien.render as srender
 import trimesh
 
-from deploy.fetch_model import (
+from deploy.planning.kinematics import FetchKinematics
+from deploy.planning.limits import LimitError, RobotLimits, check_trajectory
+from deploy.robot.fetch_model import (
     ARM_JOINTS,
     CAMERA_FRAME,
     FETCH,
@@ -34,8 +36,6 @@ from deploy.fetch_model import (
     TIP_LINK,
     suction_fetch,
 )
-from deploy.kinematics import FetchKinematics
-from deploy.limits import LimitError, RobotLimits, check_trajectory
 from deploy.robot.workspace import Workspace
 from deploy.types import (
     ExecResult,

@@ -74,7 +74,7 @@ from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType
 from mcap.writer import Writer as McapWriter
 
-from deploy import ros_msgs as rm
+from deploy.ros import messages as rm
 from deploy.types import AttemptRecord, RobotObservation, VacuumEvent
 from sim.errors import SimError
 
@@ -82,7 +82,7 @@ FORMAT = "sim-suction-trials/2"
 #: formats this version reads: /1 logged the loop's wall clock beside the robot's, one
 #: /joint_states per attempt and no depth camera info; its attempts read back the same
 READABLE_FORMATS = (FORMAT, "sim-suction-trials/1")
-FOXGLOVE_LAYOUT = Path(__file__).parent / "assets" / "foxglove_layout.json"
+FOXGLOVE_LAYOUT = Path(__file__).resolve().parents[1] / "assets" / "foxglove_layout.json"
 """A Foxglove layout (3D scene, camera images, vacuum and joint plots) for trial logs."""
 WORLD = "world"
 MCAP_MAGIC = b"\x89MCAP0\r\n"
@@ -194,7 +194,7 @@ def attempt_messages(rec: AttemptRecord) -> list[tuple[str, Any, int]]:
     """(topic, message, log time ns) of one attempt, in writing order, outcome last.
 
     Every time is on the robot's clock, placed from the observation's stamp (see the module
-    docstring). Pure: raises ValueError (from :mod:`deploy.ros_msgs`) on malformed data
+    docstring). Pure: raises ValueError (from :mod:`deploy.ros.messages`) on malformed data
     before anything is written.
     """
     obs = rec.observation
@@ -609,7 +609,7 @@ def _check_mcap(p: Path) -> None:
     if head != MCAP_MAGIC:
         raise TrialLogError(
             f"{p} is not an MCAP file (no MCAP magic at the start): pass a log written by "
-            "deploy.trial_log.TrialLogger"
+            "deploy.log.trial_log.TrialLogger"
         )
 
 

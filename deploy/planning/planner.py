@@ -21,10 +21,10 @@ import numpy as np
 from ruckig import InputParameter, Result, Ruckig, Trajectory
 from scipy.spatial import cKDTree
 
-from deploy.fetch_model import FETCH
-from deploy.kinematics import FetchKinematics
-from deploy.limits import RobotLimits
+from deploy.planning.kinematics import FetchKinematics
+from deploy.planning.limits import RobotLimits
 from deploy.robot.description import RobotDescription
+from deploy.robot.fetch_model import FETCH
 from deploy.robot.workspace import Workspace
 from deploy.types import JointTrajectory
 from sim.suction.cup import CupSpec
@@ -411,7 +411,7 @@ def make_planner(
     description: RobotDescription = FETCH,
 ) -> Planner:
     """The planner of the suction Fetch with ``cup`` standing where ``workspace`` says."""
-    from deploy.fetch_model import suction_fetch
+    from deploy.robot.fetch_model import suction_fetch
 
     limits = description.limits()
     kin = FetchKinematics(suction_fetch(cup), workspace.base_pose, limits.bounds)

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from deploy.trial_log import TrialLogError, read_trials
+from deploy.log.trial_log import TrialLogError, read_trials
 from policy.layer import predict
 from policy.policies import get_policy
 from sim.errors import ConfigError, SimError
@@ -63,7 +63,7 @@ def replay_log(path, execute: bool = False, top: int = 5) -> dict:
     planner = None
     crop = None
     if "twin" in meta or (meta.get("run") or {}).get("twin"):
-        from deploy.planner import make_planner
+        from deploy.planning.planner import make_planner
 
         ws = logged_workspace(meta, path)
         planner = make_planner(ws, cup)
@@ -73,7 +73,7 @@ def replay_log(path, execute: bool = False, top: int = 5) -> dict:
             raise SimError(
                 f"{path}: the run metadata has no twin config; --execute needs a twin run"
             )
-        from deploy.sim_fetch import SimFetch
+        from deploy.robot.twin import SimFetch
 
         twin = SimFetch(logged_run(meta, path).twin, cup)
     from deploy.pick import (
