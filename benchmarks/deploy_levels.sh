@@ -28,7 +28,7 @@ run() {  # policy preset scenes
     f="$OUT/$p/$preset/scene$(printf %03d "$s").mcap"
     [ -s "$f.done" ] && continue
     t0=$(date +%s)
-    if .venv/bin/deploy pick-all --policy "$p" --scene $((1000 + s)) --preset "$preset" \
+    if .venv/bin/deploy pick-all --robot sim --policy "$p" --scene $((1000 + s)) --preset "$preset" \
         --segmenter "$SEG" "${FLAGS[@]}" --log "$f" --overwrite --json > "$f.json"; then
       echo "$(( $(date +%s) - t0 ))" > "$f.done"
       echo "$SENSING $p $preset scene $s: $(python3 -c "import json; r=json.load(open('$f.json')); print(r['successes'], '/', r['attempts'], 'picked', r['objects_picked'], '/', r['scene']['objects'], round(r['seconds']), 's')")"

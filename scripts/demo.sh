@@ -8,6 +8,6 @@ bash scripts/setup.sh
 VENV="${SIMSUCTION_VENV:-$PWD/.venv}"
 OUT=runs/demo
 mkdir -p "$OUT"
-"$VENV/bin/deploy" pick-all --scene 0 --num-objects 10 --log "$OUT/pick_all.mcap" --video "$OUT/pick_all.mp4" "$@"
+"$VENV/bin/deploy" pick-all --robot sim --scene 0 --num-objects 10 --log "$OUT/pick_all.mcap" --video "$OUT/pick_all.mp4" "$@"
 "$VENV/bin/deploy" report "$OUT/pick_all.mcap" --out "$OUT/report"
 echo "video: $OUT/pick_all.mp4  log: $OUT/pick_all.mcap (open in Foxglove)  report: $OUT/report"
