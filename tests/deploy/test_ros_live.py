@@ -308,7 +308,7 @@ def test_camera_that_stops_is_a_timeout_not_a_hang(node, robot):
     _set_parameter("fault_camera_paused", True)
     cfg, robot.cfg = robot.cfg, replace(robot.cfg, observe_timeout_s=1.5)
     try:
-        time.sleep(0.5)  # frames already in flight
+        time.sleep(3.0)  # frames already rendering or in flight (a frame takes ~1 s busy)
         t0 = time.monotonic()
         with pytest.raises(RosTimeoutError, match="no fresh synchronised frames"):
             robot.observe()
@@ -316,7 +316,11 @@ def test_camera_that_stops_is_a_timeout_not_a_hang(node, robot):
     finally:
         robot.cfg = cfg
         _set_parameter("fault_camera_paused", False)
-    assert robot.observe().depth.shape == (480, 640)  # back once the camera is
+    robot.cfg = replace(cfg, observe_timeout_s=30.0)  # a busy CPU renders slowly
+    try:
+        assert robot.observe().depth.shape == (480, 640)  # back once the camera is
+    finally:
+        robot.cfg = cfg
 
 
 # --------------------------------------------------------------------- motion

@@ -1,7 +1,7 @@
 """``deploy pick-all --robot ros2`` against the twin served on a live ROS 2 graph: the same
 loop through Ros2Fetch, in this process, and the twin in ``deploy twin-node`` (loopback,
-a domain of its own). It must clear the small scene with the outcomes the direct twin has
-for the same seed, and log the same topics."""
+a domain of its own). It must clear the small scene as the direct twin does for the same
+seed, and log the same topics."""
 
 from __future__ import annotations
 
@@ -52,10 +52,11 @@ def test_pick_all_over_ros2_matches_the_direct_twin(tmp_path, monkeypatch):
         ros, ros_log = _run(tmp_path, "ros", robot_kind="ros2", workspace=ws)
     finally:
         node.stop()
-    assert direct["successes"] >= 1, direct
-    # the same attempts with the same outcomes, and the scene cleared of what was picked
-    outcome = [(a["success"], a["reason"]) for a in direct["per_attempt"]]
-    assert [(a["success"], a["reason"]) for a in ros["per_attempt"]] == outcome, (direct, ros)
+    assert direct["successes"] == OBJECTS and direct["cleared"], direct
+    # the same result: every object picked, the run ended with nothing left to pick. Attempt
+    # by attempt it may differ: the node's camera and physics run on while the loop thinks,
+    # so its frames carry other noise draws and the objects have settled longer
+    assert ros["successes"] == OBJECTS and ros["cleared"] and not ros["stopped"], ros
     assert ros["robot"] == "ros2" and ros_log.metadata["run"]["robot"] == "ros2"
     assert ros_log.metadata["run"]["twin"] is None  # nothing but the robot's sensors
     # the same log structure: topics (but the renderer's masks, which only the twin has),
