@@ -133,7 +133,7 @@ REFUSED = [
     (["--cup", _list_yaml_cup], "--cup", _NoTwin),
     (["--level", "4"], "--level", _NoTwin),
     (["--robot", "foo"], "--robot", _NoTwin),
-    (["--robot", "ros2"], "--robot", _NoTwin),
+    (["--robot", "ros3"], "--robot", _NoTwin),
     (["--max-attempts", "-1"], "--max-attempts", _NoTwin),
     (["--give-up-after", "-1"], "--give-up-after", _NoTwin),
     (["--num-objects", "0"], "--num-objects", _NoTwin),

@@ -521,7 +521,11 @@ def test_node_killed_mid_trajectory_is_an_error_not_a_hang(node, robot):
     out: dict = {}
     worker = threading.Thread(target=lambda: out.setdefault("res", robot.execute(traj)))
     worker.start()
-    time.sleep(0.8)
+    # kill it once the arm is moving (a busy CPU may take a while to start the goal)
+    pan = robot.joint_names.index("shoulder_pan_joint")
+    q0, deadline = robot.joint_positions()[pan], time.monotonic() + 20.0
+    while abs(robot.joint_positions()[pan] - q0) < 0.005 and time.monotonic() < deadline:
+        time.sleep(0.05)
     node.kill()
     worker.join(traj.duration + robot.cfg.result_margin_s + 10.0)
     assert not worker.is_alive(), "execute hung after the node died"

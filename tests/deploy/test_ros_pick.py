@@ -49,7 +49,10 @@ def test_pick_all_over_ros2_matches_the_direct_twin(tmp_path, monkeypatch):
             monkeypatch.setenv(k, v)
         ws = tmp_path / "workspace.yaml"
         ws.write_text(yaml.safe_dump(node.info["workspace"]))
-        ros, ros_log = _run(tmp_path, "ros", robot_kind="ros2", workspace=ws)
+        # a busy CPU renders a frame in seconds: patient observes (a real camera: 5 s)
+        cfg = tmp_path / "ros2.yaml"
+        cfg.write_text("observe_timeout_s: 60\n")
+        ros, ros_log = _run(tmp_path, "ros", robot_kind="ros2", workspace=ws, ros_config=cfg)
     finally:
         node.stop()
     assert direct["successes"] == OBJECTS and direct["cleared"], direct
