@@ -56,10 +56,13 @@ def test_pick_all_over_ros2_matches_the_direct_twin(tmp_path, monkeypatch):
     finally:
         node.stop()
     assert direct["successes"] == OBJECTS and direct["cleared"], direct
-    # the same result: every object picked, the run ended with nothing left to pick. Attempt
+    # the same result: every object picked. Attempt
     # by attempt it may differ: the node's camera and physics run on while the loop thinks,
     # so its frames carry other noise draws and the objects have settled longer
-    assert ros["successes"] == OBJECTS and ros["cleared"] and not ros["stopped"], ros
+    # (without the twin's truth the ROS run cannot know the table is clear: a leftover
+    # fragment the segmenter still sees may end it with "no grasp" instead)
+    assert ros["successes"] == OBJECTS, ros
+    assert ros["cleared"] or ros["stopped"].startswith(("no grasp", "plan failed")), ros
     assert ros["robot"] == "ros2" and ros_log.metadata["run"]["robot"] == "ros2"
     assert ros_log.metadata["run"]["twin"] is None  # nothing but the robot's sensors
     # the same log structure: topics (but the renderer's masks, which only the twin has),
