@@ -117,13 +117,56 @@ def choose_robot(kind: str, ros_config: Path | None = None) -> tuple[str, str]:
     return kind, f"auto: {why}"
 
 
-def _real_robot(ros_config: Path | None, workspace: Path | None):
+CALIBRATION_CHOICES = "auto | none | FILE"
+
+
+def resolve_calibration(choice: str | None, robot_kind: str, robot_name: str):
+    """The head camera's calibration a run uses, and the line that says so (stderr).
+
+    ``auto`` (the default): on a real robot, the file ``calibration head-camera`` writes
+    (``<cache>/calibration/<robot>/head_camera.yaml``) if there is one; the twin uses none
+    unless given a file (a real robot's calibration is not the twin's). ``none``: the
+    URDF's camera and the nominal intrinsics. A file: that file, refused if it is for
+    another robot or camera. Stale or partial files are used with a warning."""
+    from calibration.result import check_calibration, default_calibration_path, load_calibration
+    from deploy.robot.fetch_model import CAMERA_FRAME
+
+    choice = choice or "auto"
+    if choice == "none":
+        return None, ["calibration: none (--calibration none): the URDF's camera pose"]
+    if choice == "auto":
+        path = default_calibration_path(robot_name)
+        if robot_kind != "ros2" or not path.is_file():
+            why = (
+                "the twin's believed camera (the URDF's, off by --calibration-error)"
+                if robot_kind != "ros2"
+                else f"the URDF's camera pose and camera_info; no {path} (run `calibration "
+                "intrinsics --robot ros2` and `calibration head-camera --robot ros2`)"
+            )
+            return None, [f"{'warning: ' if robot_kind == 'ros2' else ''}calibration: none: {why}"]
+    else:
+        path = Path(choice)
+    cal = load_calibration(path)
+    if cal.robot != robot_name or cal.camera_frame != CAMERA_FRAME:
+        raise ConfigError(
+            f"--calibration {path} is for robot {cal.robot!r}, camera {cal.camera_frame!r}; "
+            f"this run is {robot_name!r}, {CAMERA_FRAME!r}: give that robot's calibration"
+        )
+    parts = [n for n in ("intrinsics", "extrinsics") if getattr(cal, n) is not None]
+    lines = [f"calibration: {path} ({' + '.join(parts) or 'empty'})"]
+    lines += [
+        f"warning: calibration: {w}" for w in check_calibration(cal, robot_name, CAMERA_FRAME)
+    ]
+    return cal, lines
+
+
+def _real_robot(ros_config: Path | None, workspace: Path | None, calibration=None):
     """A Fetch over ROS 2 (no oracle: nothing but its sensors), and what the log says of it."""
     from deploy.robot.workspace import load_workspace
     from deploy.ros.ros2_fetch import Ros2Fetch, load_ros2_config
 
     cfg = load_ros2_config(ros_config)
-    robot = Ros2Fetch(cfg, workspace=load_workspace(workspace))
+    robot = Ros2Fetch(cfg, workspace=load_workspace(workspace), calibration=calibration)
     meta = dict(ros2=cfg, sensing=dict(depth_model=cfg.depth_model))
     return robot, None, meta
 
@@ -151,6 +194,7 @@ def run_picks(
     weights: str | None = None,
     ros_config: Path | None = None,
     workspace: Path | None = None,
+    calibration: str | None = None,
 ) -> dict:
     """The body of ``pick-all`` / ``pick``: returns the run summary.
 
@@ -160,6 +204,7 @@ def run_picks(
     or the video is opened. With ``overwrite`` an existing log is kept whole until the run
     ends and then replaced (see :class:`deploy.log.trial_log.TrialLogger`); stderr says so.
     """
+    from calibration.result import calibration_to_data
     from deploy.log.trial_log import TrialLogger
     from deploy.pick import PickConfig, RunConfig, first_look, pick_all
     from deploy.robot.twin import CalibrationError, SimFetch, TwinConfig
@@ -197,10 +242,16 @@ def run_picks(
         cup_name=cup_name,
         overwrite=overwrite,
     )
+    from deploy.robot.fetch_model import FETCH
+
+    camera_cal, cal_lines = resolve_calibration(calibration, robot_kind, FETCH.name)
+    if not quiet:
+        for line in cal_lines:
+            typer.secho(line, err=True, fg="yellow" if line.startswith("warning") else None)
     # models load before the robot is built: missing weights are a clear error, at once
     seg = None if seg_cfg.name == "sim" else get_segmenter(seg_cfg)
     if robot_kind == "ros2":
-        robot, oracle, robot_meta = _real_robot(ros_config, workspace)
+        robot, oracle, robot_meta = _real_robot(ros_config, workspace, camera_cal)
     else:
         twin_cfg = TwinConfig(
             seed=seed,
@@ -209,7 +260,7 @@ def run_picks(
             depth_model=depth_model,
             calibration=CalibrationError() if calibration_error else CalibrationError.none(),
         )
-        robot = oracle = SimFetch(twin_cfg, cup)
+        robot = oracle = SimFetch(twin_cfg, cup, camera_cal)
         robot_meta = dict(
             sensing=sensing_record(twin_cfg.depth_model),
             seed=seed,
@@ -250,6 +301,8 @@ def run_picks(
         cup=cup_name,
         twin=None if oracle is None else robot.cfg,
         ros2=robot_meta.pop("ros2", None),
+        camera_calibration=None if camera_cal is None else calibration_to_data(camera_cal),
+        camera_calibration_file=None if camera_cal is None else str(camera_cal.path),
     )
     meta = dict(
         run=run.to_dict(),  # the whole run: deploy replay rebuilds it from this
@@ -382,6 +435,11 @@ _PRESET_HELP = (
 )
 _DEPTH_HELP = "Head-camera sensor: carmine (structured-light depth, a real Fetch) | ideal."
 _CALIB_HELP = "Believed camera pose / intrinsics off by a few mm and 0.3 deg, as a real robot."
+_CALIBRATION_HELP = (
+    "Head-camera calibration: auto (a real robot's file from `calibration head-camera`, if "
+    "any; none on the twin) | none | a calibration YAML (its intrinsics and extrinsics "
+    "replace the believed camera)."
+)
 _OVERWRITE_HELP = "Replace an existing --log / --video; the old log is kept until the run ends."
 
 
@@ -431,6 +489,7 @@ def _pick_cli(name: str, search: bool, prompt_option, doc: str) -> None:
         preset: str = typer.Option(None, help=_PRESET_HELP),
         depth_model: str = typer.Option("carmine", help=_DEPTH_HELP),
         calibration_error: bool = typer.Option(True, help=_CALIB_HELP),
+        calibration: str = typer.Option(None, help=_CALIBRATION_HELP),
         as_json: bool = typer.Option(False, "--json", help="Print one JSON object on stdout."),
         verbose: bool = typer.Option(False, "--verbose", "-v"),
     ) -> None:
@@ -457,6 +516,7 @@ def _pick_cli(name: str, search: bool, prompt_option, doc: str) -> None:
             preset=preset,
             depth_model=depth_model,
             calibration_error=calibration_error,
+            calibration=calibration,
         )
 
     command.__doc__ = doc

@@ -95,6 +95,10 @@ class RunConfig:
     cup: str  #: preset name or YAML file
     twin: TwinConfig | None = None  #: the twin's scene; None on a real robot
     ros2: Ros2Config | None = None  #: the ROS 2 interfaces; None on the twin
+    #: the head camera's calibration file as it was read (calibration.result's mapping),
+    #: and where from; None: uncalibrated (the URDF's camera)
+    camera_calibration: dict | None = None
+    camera_calibration_file: str | None = None
 
     def to_dict(self) -> dict:
         from dataclasses import asdict

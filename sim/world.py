@@ -126,3 +126,40 @@ def build_object(
         body.set_mass(target)
         body.set_inertia(inertia)
     return ent
+
+
+def add_picture_plate(
+    scene: sapien.Scene,
+    picture: np.ndarray,
+    extent: tuple[float, float, float, float],
+    name: str = "picture",
+) -> sapien.Entity:
+    """A printed sheet (a calibration board, a tag) as a visual-only entity: ``picture``
+    (H,W) or (H,W,3) uint8 covers the rectangle ``extent`` = (x0, y0, x1, y1) m of the
+    entity's z = 0 plane, pixel (u, v) centred at (x0 + (u + 0.5) (x1 - x0) / W, y0 + (v +
+    0.5) (y1 - y0) / H). The frame is OpenCV's board frame: x right and y down in the
+    picture, z into the sheet; the printed side faces -z. It has no collision shape: it
+    is paper on something else's surface (the caller keeps it on that surface)."""
+    img = np.asarray(picture)
+    if img.dtype != np.uint8 or img.ndim not in (2, 3) or min(img.shape[:2]) < 2:
+        raise ValueError(f"picture must be (H,W) or (H,W,3) uint8, got {img.dtype} {img.shape}")
+    rgb = np.repeat(img[..., None], 3, axis=2) if img.ndim == 2 else img[..., :3]
+    rgba = np.ascontiguousarray(np.dstack([rgb, np.full(rgb.shape[:2], 255, np.uint8)]))
+    levels = int(np.log2(max(rgba.shape[:2]))) + 1  # mipmaps: no aliasing when far
+    tex = srender.RenderTexture2D(
+        rgba, "R8G8B8A8Unorm", mipmap_levels=levels, address_mode="edge", srgb=True
+    )
+    mat = srender.RenderMaterial(base_color=[1.0, 1.0, 1.0, 1.0], roughness=0.9)
+    mat.base_color_texture = tex
+    x0, y0, x1, y1 = map(float, extent)
+    v = np.array([[x0, y0, 0], [x1, y0, 0], [x1, y1, 0], [x0, y1, 0]], np.float32)
+    uv = np.array([[0, 0], [1, 0], [1, 1], [0, 1]], np.float32)
+    nrm = np.tile(np.float32([0, 0, -1]), (4, 1))
+    tri = np.array([[0, 2, 1], [0, 3, 2]], np.uint32)  # wound to face -z
+    body = srender.RenderBodyComponent()
+    body.attach(srender.RenderShapeTriangleMesh(v, tri, nrm, uv, mat))
+    ent = sapien.Entity()
+    ent.name = name
+    ent.add_component(body)
+    scene.add_entity(ent)
+    return ent

@@ -8,6 +8,7 @@ name: fetch_suction
 frames:
   base: base_link                          # the robot's root; a real Fetch's world frame
   camera: head_camera_rgb_optical_frame    # OpenCV optical frame of the head camera
+  camera_mount: head_tilt_link            # the moving link the camera is fixed to (calibrated)
   tool: gripper_link                       # the suction tool (replaces the gripper)
   cup: suction_cup_link                    # the bellows
   tip: suction_tip_link                    # the cup lip; +x is the approach direction

@@ -73,9 +73,12 @@ def replay_log(path, execute: bool = False, top: int = 5) -> dict:
             raise SimError(
                 f"{path}: the run metadata has no twin config; --execute needs a twin run"
             )
+        from calibration.result import calibration_from_data
         from deploy.robot.twin import SimFetch
 
-        twin = SimFetch(logged_run(meta, path).twin, cup)
+        run = logged_run(meta, path)
+        cal = run.camera_calibration
+        twin = SimFetch(run.twin, cup, None if cal is None else calibration_from_data(cal, path))
     from deploy.pick import (
         LoopMemory,
         loads,

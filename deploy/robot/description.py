@@ -47,6 +47,7 @@ class JointSpec:
 class Frames:
     base: str  #: the robot's root link (a real Fetch's world frame)
     camera: str  #: the head camera's optical frame (OpenCV axes)
+    camera_mount: str  #: the moving link the camera is fixed to (what calibration solves for)
     tool: str  #: the suction tool link
     cup: str  #: the bellows link
     tip: str  #: the cup lip; +x is the approach direction
@@ -127,7 +128,7 @@ def parse_description(data: Any, source: str = "<description>") -> RobotDescript
         frames = Frames(**{k: str(v) for k, v in fr.items()})
     except TypeError as e:
         raise DescriptionError(
-            f"{source}: frames needs exactly base, camera, tool, cup, tip"
+            f"{source}: frames needs exactly base, camera, camera_mount, tool, cup, tip"
         ) from e
     joints: dict[str, JointSpec] = {}
     raw = _section(data, "joints", source)

@@ -27,6 +27,7 @@ TIP_LINK = FETCH.frames.tip
 CUP_LINK = FETCH.frames.cup
 TOOL_LINK = FETCH.frames.tool
 CAMERA_FRAME = FETCH.frames.camera
+CAMERA_MOUNT = FETCH.frames.camera_mount
 ARM_JOINTS = list(FETCH.arm_joints)
 HEAD_JOINTS = list(FETCH.head_joints)
 _DROP_LINKS = {

@@ -18,7 +18,8 @@ from __future__ import annotations
 import logging
 import threading
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
+from typing import TYPE_CHECKING
 
 import numpy as np
 import sapien
@@ -31,6 +32,7 @@ from deploy.planning.limits import LimitError, RobotLimits, check_trajectory
 from deploy.robot.fetch_model import (
     ARM_JOINTS,
     CAMERA_FRAME,
+    CAMERA_MOUNT,
     FETCH,
     HEAD_JOINTS,
     TIP_LINK,
@@ -45,8 +47,9 @@ from deploy.types import (
     empty_trajectory,
 )
 from sim.camera import CARMINE_109, CameraIntrinsics, Renderer
-from sim.clutter import ClutterConfig, generate_clutter
+from sim.clutter import ClutterConfig, ClutterScene, generate_clutter
 from sim.depth_model import apply_depth_model, apply_rgb_model, check_depth_model
+from sim.errors import ConfigError
 from sim.grasp import Grasps
 from sim.objects.library import load_library
 from sim.rebuild import place_objects
@@ -55,7 +58,10 @@ from sim.suction.cup import CupSpec, load_cup
 from sim.suction.dynamics import OK, SuctionJoint
 from sim.suction.geometry import SceneGeometry
 from sim.transforms import pose_to_matrix
-from sim.world import BinSpec, add_bin, new_scene
+from sim.world import BinSpec, add_bin, add_picture_plate, new_scene
+
+if TYPE_CHECKING:
+    from calibration.result import CameraCalibration
 
 log = logging.getLogger(__name__)
 
@@ -88,8 +94,6 @@ class CalibrationError:
         self, cam_to_world: np.ndarray, intr: CameraIntrinsics
     ) -> tuple[np.ndarray, CameraIntrinsics]:
         """The believed (cam_to_world, intrinsics) for the true ones."""
-        from dataclasses import replace
-
         from scipy.spatial.transform import Rotation
 
         rng = np.random.default_rng([self.seed, 11])
@@ -157,8 +161,17 @@ class SimFetch:
     :class:`deploy.types.TwinOracle` (the true objects, for verification and reports).
     ``joint_names`` are the planned joints."""
 
-    def __init__(self, cfg: TwinConfig = TwinConfig(), cup: CupSpec | None = None):
+    def __init__(
+        self,
+        cfg: TwinConfig = TwinConfig(),
+        cup: CupSpec | None = None,
+        calibration: CameraCalibration | None = None,
+    ):
         self.cfg, self.cup = cfg, cup or load_cup()
+        #: the head camera's calibration the robot believes in place of the URDF's camera
+        #: pose and the nominal intrinsics (None: the believed pose of ``cfg.calibration``)
+        self.camera_calibration = calibration
+        self._pictures: list[tuple[sapien.Entity, np.ndarray]] = []  # carried on the tip
         self.model = suction_fetch(self.cup)
         self.description = FETCH
         self.joint_names = list(ARM_JOINTS)
@@ -238,11 +251,12 @@ class SimFetch:
 
     # ----------------------------------------------------------------- world building
     def _make_clutter(self):
+        """The settled clutter; none for ``num_objects`` 0 (an empty table, e.g. to
+        calibrate the camera on)."""
         cfg = self.cfg
-        lib = load_library(cfg.objects, seed=0)
         cc = ClutterConfig(
             seed=cfg.seed,
-            num_objects=cfg.num_objects,
+            num_objects=max(1, cfg.num_objects),
             level=cfg.level,
             use_bin=cfg.bin,
             workspace_half=cfg.workspace_half,
@@ -251,7 +265,9 @@ class SimFetch:
             redrop_rounds=4,
             timestep=cfg.timestep,
         )
-        return generate_clutter(lib, cc)
+        if cfg.num_objects == 0:
+            return ClutterScene(cc, None, [], [], 0.0, True)
+        return generate_clutter(load_library(cfg.objects, seed=0), cc)
 
     def _add_table(self) -> None:
         b = self.sapien_scene.create_actor_builder()
@@ -386,6 +402,7 @@ class SimFetch:
         import cv2
 
         v = self._video
+        self._sync_pictures()
         self.sapien_scene.update_render()
         v["cam"].take_picture()
         rgb = (np.clip(v["cam"].get_picture("Color")[..., :3], 0, 1) * 255).astype(np.uint8)
@@ -465,6 +482,10 @@ class SimFetch:
         times = np.array(rec_t)
         acc = np.gradient(v, times, axis=0) if len(times) > 2 else np.zeros_like(v)
         return ExecResult(JointTrajectory(self.joint_names, times, q, v, acc), completed, reason)
+
+    def head_positions(self) -> np.ndarray:
+        """(pan, tilt) rad now."""
+        return np.asarray(self.robot.get_qpos())[self._head_idx].astype(float)
 
     def drive_head(self, q: np.ndarray, v: np.ndarray | None = None) -> None:
         """Drive the head (pan, tilt) towards ``q`` at velocity ``v`` from the next physics
@@ -603,8 +624,47 @@ class SimFetch:
 
     def believed_camera(self) -> tuple[np.ndarray, CameraIntrinsics]:
         """The head camera's pose and intrinsics as the robot believes them (what
-        :meth:`observe` and :meth:`tf` report); :meth:`camera_pose` is the truth."""
-        return self.cfg.calibration.believed(self.camera_pose(), self.cfg.camera)
+        :meth:`observe` and :meth:`tf` report); :meth:`camera_pose` is the truth.
+
+        Uncalibrated, the belief is the URDF's camera off by ``cfg.calibration``. With a
+        :attr:`camera_calibration`, its sections replace the belief: the camera is its
+        ``parent_T_camera`` on the mount link (whose pose the joints give exactly), and its
+        intrinsics are the calibrated ones."""
+        pose, intr = self.cfg.calibration.believed(self.camera_pose(), self.cfg.camera)
+        cal = self.camera_calibration
+        if cal is not None and cal.extrinsics is not None:
+            pose = self.link_pose(cal.extrinsics.parent_frame) @ cal.extrinsics.parent_T_camera
+        if cal is not None and cal.intrinsics is not None:
+            k = cal.intrinsics.K
+            intr = replace(intr, fx=k[0, 0], fy=k[1, 1], cx=k[0, 2], cy=k[1, 2])
+        return pose, intr
+
+    def link_pose(self, name: str) -> np.ndarray:
+        """A link's pose in the table frame (the robot's own forward kinematics: exact)."""
+        if name not in self._links:
+            raise ConfigError(f"the twin's Fetch has no link {name!r}")
+        return self._links[name].entity_pose.to_transformation_matrix()
+
+    # ----------------------------------------------------------------- printed targets
+    def carry_picture(self, picture: np.ndarray, extent, tip_T_plate: np.ndarray):
+        """Mount a printed plate on the cup (a calibration target held by suction): it
+        follows the tip at ``tip_T_plate`` (:func:`sim.world.add_picture_plate` frame)."""
+        ent = add_picture_plate(self.sapien_scene, picture, extent, name="carried_plate")
+        self._pictures.append((ent, np.asarray(tip_T_plate, float)))
+        self._sync_pictures()
+        return ent
+
+    def show_picture(self, picture: np.ndarray, extent, world_T_plate: np.ndarray):
+        """A printed board at a fixed pose in the table frame (held up by a person)."""
+        ent = add_picture_plate(self.sapien_scene, picture, extent, name="board")
+        ent.set_pose(sapien.Pose(np.asarray(world_T_plate, float)))
+        return ent
+
+    def _sync_pictures(self) -> None:
+        if self._pictures:
+            tip = self.tip_pose()
+            for ent, tip_T_plate in self._pictures:
+                ent.set_pose(sapien.Pose(tip @ tip_T_plate))
 
     def camera_pose(self) -> np.ndarray:
         """The head camera's true pose (twin-only truth; the robot sees
@@ -616,6 +676,7 @@ class SimFetch:
         through the depth model, and labelled with the believed camera pose and
         intrinsics (:class:`CalibrationError`). ``seg`` is twin-only truth."""
         true_pose = self.camera_pose()
+        self._sync_pictures()
         view = self.renderer.render(self.cfg.camera, true_pose, self._id_map)
         rgb, depth, encoding = view.rgb, view.depth, "32FC1"
         if self.cfg.depth_model == "carmine":
@@ -644,5 +705,6 @@ class SimFetch:
         return {
             "base_link": self.base_pose.copy(),
             CAMERA_FRAME: self.believed_camera()[0],
+            CAMERA_MOUNT: self.link_pose(CAMERA_MOUNT),
             TIP_LINK: self.tip_pose(),
         }

@@ -23,7 +23,7 @@ from collections import deque
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, fields
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import yaml
@@ -41,6 +41,9 @@ from deploy.types import (
     empty_trajectory,
 )
 from sim.errors import SimError
+
+if TYPE_CHECKING:
+    from calibration.result import CameraCalibration
 
 DEFAULT_CONFIG = Path(__file__).resolve().parents[1] / "assets" / "ros2_fetch.yaml"
 RCLPY_MISSING = (
@@ -530,8 +533,13 @@ class Ros2Fetch:
         config: Ros2Config | str | Path | None = None,
         description: RobotDescription | None = None,
         workspace: Workspace | None = None,
+        calibration: CameraCalibration | None = None,
     ) -> None:
         self._ros = _import_ros()
+        #: the head camera's calibration: its extrinsics replace TF's camera frame (the
+        #: camera is ``parent_T_camera`` on its mount link) and its intrinsics the camera
+        #: info's; None: TF and camera info as published (the URDF's camera)
+        self.camera_calibration = calibration
         self.cfg = config if isinstance(config, Ros2Config) else load_ros2_config(config)
         self.description = description or load_description()
         self.workspace = workspace or load_workspace()
@@ -710,6 +718,19 @@ class Ros2Fetch:
         rgb, depth = rgbs[pair[0]], depths[pair[1]]
         tf = self._lookup_camera(rgb.header.stamp)
         obs = observation_from_ros(rgb, depth, info, tf, self.joint_names, q)
+        cal = self.camera_calibration
+        if cal is not None and cal.extrinsics is not None:
+            ext = cal.extrinsics
+            mount = self._lookup(ext.parent_frame, self._stamp_ns(rgb))[0]
+            obs.cam_to_world = mount @ ext.parent_T_camera
+        if cal is not None and cal.intrinsics is not None:
+            if tuple(cal.intrinsics.image_size) != (obs.rgb.shape[1], obs.rgb.shape[0]):
+                raise RosConfigError(
+                    f"the calibration {cal.path} is for {cal.intrinsics.image_size[0]}x"
+                    f"{cal.intrinsics.image_size[1]} images, the camera sends "
+                    f"{obs.rgb.shape[1]}x{obs.rgb.shape[0]}: calibrate this camera mode"
+                )
+            obs.K = cal.intrinsics.K.copy()
         # TF gives the camera in the base frame; the loop works in the table frame
         obs.cam_to_world = self.workspace.base_pose @ obs.cam_to_world
         obs.depth_model = self.cfg.depth_model
@@ -717,25 +738,29 @@ class Ros2Fetch:
 
     def _lookup_camera(self, stamp: Any) -> Any:
         """TransformStamped (rosbags) of the camera in the world frame at ``stamp`` (a
-        builtin_interfaces/Time; None: the latest). Waits up to ``tf_timeout_s`` for the
-        stamp to be covered, then takes the latest."""
+        builtin_interfaces/Time; None: the latest), as :meth:`_lookup` finds it."""
         cfg = self.cfg
         at = None if stamp is None else rm.from_time(stamp)
+        m, when = self._lookup(cfg.camera_frame, at)
+        return rm.to_transform_stamped(m, cfg.camera_frame, cfg.world_frame, when or 0)
+
+    def _lookup(self, frame: str, at: int | None) -> tuple[np.ndarray, int | None]:
+        """(pose of ``frame`` in the world frame, the stamp it is for) at ``at`` ns (None:
+        the latest). Waits up to ``tf_timeout_s`` for the stamp to be covered, then takes
+        the latest (stamp None)."""
+        cfg = self.cfg
         deadline = time.monotonic() + cfg.tf_timeout_s
         error: Exception | None = None
         while True:
             for when in (at, None) if time.monotonic() > deadline else (at,):
                 try:
                     with self._lock:
-                        m = self._tf.lookup(cfg.world_frame, cfg.camera_frame, when)
-                    return rm.to_transform_stamped(
-                        m, cfg.camera_frame, cfg.world_frame, at if when is not None else 0
-                    )
+                        return self._tf.lookup(cfg.world_frame, frame, when), when
                 except (LookupError, KeyError, IndexError) as e:
                     error = e
             if time.monotonic() > deadline:
                 raise RosTimeoutError(
-                    f"no transform {cfg.world_frame} -> {cfg.camera_frame} within "
+                    f"no transform {cfg.world_frame} -> {frame} within "
                     f"{cfg.tf_timeout_s} s ({error}): check robot_state_publisher and /tf"
                 )
             time.sleep(0.005)
@@ -826,12 +851,24 @@ class Ros2Fetch:
         time.sleep(max(0.0, seconds))
 
     def tf(self) -> dict[str, np.ndarray]:
-        """The base and the head camera in the table frame (the camera from TF, now)."""
+        """The base, the head camera (calibrated where a calibration is loaded), its mount
+        link and the cup tip in the table frame, from TF now."""
         base = self.workspace.base_pose
+        fr = self.description.frames
         cam = rm.from_transform_stamped(
             from_ros_message(self._lookup_camera(None), "geometry_msgs/msg/TransformStamped")
         )[0]
-        return {self.cfg.world_frame: base, self.cfg.camera_frame: base @ cam}
+        mount, tip = self._lookup(fr.camera_mount, None)[0], self._lookup(fr.tip, None)[0]
+        cal = self.camera_calibration
+        if cal is not None and cal.extrinsics is not None:
+            cam = self._lookup(cal.extrinsics.parent_frame, None)[0]
+            cam = cam @ cal.extrinsics.parent_T_camera
+        return {
+            self.cfg.world_frame: base,
+            self.cfg.camera_frame: base @ cam,
+            fr.camera_mount: base @ mount,
+            fr.tip: base @ tip,
+        }
 
     def vacuum_sealed(self) -> bool:
         """The latest sensed seal state; waits for a first message."""

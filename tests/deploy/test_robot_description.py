@@ -36,7 +36,7 @@ def test_the_description_agrees_with_the_urdf():
             assert float(lim.get("lower")) == pytest.approx(spec.lower), name
             assert float(lim.get("upper")) == pytest.approx(spec.upper), name
     fr = FETCH.frames
-    assert {fr.base, fr.camera, fr.tool, fr.cup, fr.tip} <= links
+    assert {fr.base, fr.camera, fr.camera_mount, fr.tool, fr.cup, fr.tip} <= links
     assert set(FETCH.collision_spheres) <= links
 
 
