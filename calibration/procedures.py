@@ -124,7 +124,10 @@ def run_head_camera(
     from calibration.result import ExtrinsicsCalibration, update_calibration
 
     if not frames:
-        raise CalibrationInputError("no plate frames were taken: the arm reached no pose")
+        raise CalibrationInputError(
+            "no plate frames were taken: the arm could not reach enough poses in the "
+            "camera's view (none); move the robot to open space"
+        )
     # In the mount link's frame the camera stays put whatever the torso and head do, and
     # the tip's pose there is forward kinematics: solve for mount_T_camera directly.
     obs, refused, shown = [], {}, []
