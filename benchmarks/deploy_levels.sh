@@ -5,7 +5,8 @@
 # mix = 60 objects in a bin (`deploy pick-all --preset`).
 # Usage: bash benchmarks/deploy_levels.sh [SCENES_L1] [SCENES_L2] [SCENES_MIX] [POLICIES] [SENSING] [SEGMENTER]
 #   SENSING: realistic (default: Carmine depth + calibration error, as a real Fetch) | ideal
-#   (exact depth, exact calibration). SEGMENTER: geometric (default: masks from RGB-D alone)
+#   (exact depth, exact calibration) | calibrated (realistic, the camera calibrated in the
+#   twin: $CALIBRATION_FILE) | exact-camera (Carmine depth, exact calibration). SEGMENTER: geometric (default: masks from RGB-D alone)
 #   | sim (the renderer's masks). Defaults 10 10 10 "analytic dexnet" realistic geometric.
 # Scene seeds are 1000, 1001, ...; logs go to ${DEPLOY_RUNS:-runs/deploy}/SENSING/SEGMENTER/POLICY/.
 # A finished run leaves NAME.mcap.done: rerunning skips it, so the script resumes, and a
@@ -18,7 +19,15 @@ case "$SEG" in geometric|sim) ;; *) echo "SEGMENTER must be geometric or sim, go
 case "$SENSING" in
   realistic) FLAGS=(--depth-model carmine --calibration-error) ;;
   ideal) FLAGS=(--depth-model ideal --no-calibration-error) ;;
-  *) echo "SENSING must be realistic or ideal, got '$SENSING'" >&2; exit 2 ;;
+  # issue 14's comparison: Carmine depth with the twin's believed camera after
+  # `calibration intrinsics/head-camera --robot sim` (error seed 0, the twin's default), and
+  # with the exact camera
+  calibrated)
+    CAL=${CALIBRATION_FILE:-${SIMSUCTION_CACHE:-$HOME/.cache/sim-suction}/calibration/twin/error_seed_0.yaml}
+    [ -f "$CAL" ] || { echo "no $CAL: run calibration intrinsics --robot sim && calibration head-camera --robot sim (or set CALIBRATION_FILE)" >&2; exit 2; }
+    FLAGS=(--depth-model carmine --calibration-error --calibration "$CAL") ;;
+  exact-camera) FLAGS=(--depth-model carmine --no-calibration-error) ;;
+  *) echo "SENSING must be realistic, ideal, calibrated or exact-camera, got '$SENSING'" >&2; exit 2 ;;
 esac
 OUT=${DEPLOY_RUNS:-runs/deploy}/$SENSING/$SEG
 run() {  # policy preset scenes

@@ -59,3 +59,45 @@ def test_logs_before_the_run_config_still_give_their_settings():
     assert run.twin.seed == 9 and run.twin.calibration == CalibrationError.none()
     assert run.pick.policy == "baseline" and run.pick.top_k == 3 and run.pick.load_points == 4
     assert run.pick.layer == PickConfig().layer  # not logged then: the defaults
+
+
+def test_the_camera_calibration_is_logged_whole_and_rebuilt():
+    import numpy as np
+
+    from calibration.result import (
+        CameraCalibration,
+        ExtrinsicsCalibration,
+        IntrinsicsCalibration,
+        calibration_from_data,
+        calibration_to_data,
+        utc_now,
+    )
+
+    k = np.array([[571.2, 0, 320.1], [0, 571.0, 239.2], [0, 0, 1.0]])
+    m = np.eye(4)
+    m[:3, :3] = [[0, 0, 1], [-1, 0, 0], [0, -1, 0]]
+    m[:3, 3] = [0.055, 0.02, 0.0225]
+    cal = CameraCalibration(
+        "fetch_suction",
+        "head_camera_rgb_optical_frame",
+        IntrinsicsCalibration(utc_now(), "twin", (640, 480), k, np.zeros(5)),
+        ExtrinsicsCalibration.from_matrix(m, "head_tilt_link", "twin"),
+    )
+    run = RunConfig(
+        "sim",
+        "--robot sim",
+        PickConfig(),
+        SegmenterConfig("sim"),
+        "bellows_15mm",
+        TwinConfig(),
+        camera_calibration=calibration_to_data(cal),
+        camera_calibration_file="cal.yaml",
+    )
+    back = logged_run({"run": json.loads(json.dumps(run.to_dict()))}, "x.mcap")
+    assert back == run
+    rebuilt = calibration_from_data(back.camera_calibration, back.camera_calibration_file)
+    np.testing.assert_allclose(rebuilt.intrinsics.K, k)
+    np.testing.assert_allclose(rebuilt.extrinsics.parent_T_camera, m, atol=1e-12)
+    bad = dict(back.camera_calibration, format="sim-suction-calibration/9")
+    with pytest.raises(ConfigError, match="cal.yaml: format"):
+        calibration_from_data(bad, "cal.yaml")
