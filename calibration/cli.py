@@ -75,11 +75,12 @@ def _default_out(robot: str, rig_name: str, error_seed: int) -> Path:
     return default_calibration_path(robot)
 
 
-def _open_rig(robot: str, error_seed: int, ros_config: Path | None):
+def _open_rig(robot: str, error_seed: int, ros_config: Path | None, workspace: Path | None = None):
     from calibration.rig import open_rig
 
-    opts = dict(error_seed=error_seed) if robot == "sim" else dict(ros_config=ros_config)
-    return open_rig(robot, **opts)
+    if robot == "sim":
+        return open_rig(robot, error_seed=error_seed)
+    return open_rig(robot, ros_config=ros_config, workspace=workspace)
 
 
 @app.command()
@@ -265,6 +266,7 @@ def head_camera(
     seed: int = typer.Option(0, help="Seed of the planned poses."),
     error_seed: int = typer.Option(0, help="Twin: seed of its calibration error."),
     ros_config: Path = typer.Option(None, help="ROS 2 interface YAML (--robot ros2)."),
+    workspace: Path = typer.Option(None, help="Where the table is (--robot ros2), as for deploy."),
     out: Path = typer.Option(None, help=_OUT_HELP + " Its intrinsics, if any, are used."),
     overwrite: bool = typer.Option(False, help="Replace a file of another robot or camera."),
     picture: Path = typer.Option(None, help="PNG: the plate's detections at every pose."),
@@ -286,7 +288,7 @@ def head_camera(
 
     setup_logging(verbose)
     p = load_board(plate or DEFAULT_PLATE)
-    rig = _open_rig(robot, error_seed, ros_config)
+    rig = _open_rig(robot, error_seed, ros_config, workspace)
     try:
         out = out or _default_out(rig.robot, robot, error_seed)
         K, dist, k_from = rig.believed_K, np.zeros(5), "the camera's nominal intrinsics"

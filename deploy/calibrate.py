@@ -224,20 +224,30 @@ class SimRig:
         return cam_T_board
 
     def plate_poses(self, plate, n: int, seed: int, motion: PlateMotion = PlateMotion()):
-        from calibration.boards import board_extent, board_image
-
-        picture = board_image(plate, self.px_per_m)
-        extent = board_extent(plate, px_per_m=self.px_per_m)
-        rng = np.random.default_rng([self.error_seed, 47])
-        sit = np.eye(4)  # the plate sits a little off the nominal mount
-        sit[:3, :3] = Rotation.from_rotvec(np.radians(1.5) * _unit(rng.normal(size=3))).as_matrix()
-        sit[:3, 3] = 0.002 * _unit(rng.normal(size=3))
-        self.tip_T_plate = tip_T_plate_nominal(extent, motion.plate_offset) @ sit
-        self.twin.carry_picture(picture, extent, self.tip_T_plate)
+        self.tip_T_plate = carry_plate(self.twin, plate, self.error_seed, self.px_per_m, motion)
         yield from plate_poses(self.twin, n, seed, motion, self.twin.cup)
 
     def close(self) -> None:
         self.twin.close()
+
+
+def carry_plate(
+    twin, plate, seed: int, px_per_m: float = 4000.0, motion: PlateMotion = PlateMotion()
+) -> np.ndarray:
+    """Put the printed ``plate`` on the twin's cup, sitting 2 mm and 1.5 deg off its nominal
+    mount in directions drawn from ``seed`` (how a plate pressed on by hand sits); returns
+    that ``tip_T_plate`` (twin truth)."""
+    from calibration.boards import board_extent, board_image
+
+    picture = board_image(plate, px_per_m)
+    extent = board_extent(plate, px_per_m=px_per_m)
+    rng = np.random.default_rng([seed, 47])
+    sit = np.eye(4)
+    sit[:3, :3] = Rotation.from_rotvec(np.radians(1.5) * _unit(rng.normal(size=3))).as_matrix()
+    sit[:3, 3] = 0.002 * _unit(rng.normal(size=3))
+    tip_T_plate = tip_T_plate_nominal(extent, motion.plate_offset) @ sit
+    twin.carry_picture(picture, extent, tip_T_plate)
+    return tip_T_plate
 
 
 def _unit(v: np.ndarray) -> np.ndarray:

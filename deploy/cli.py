@@ -609,7 +609,7 @@ def replay(
 def twin_node(
     scene: int = typer.Option(0, min=0, help="Twin scene seed."),
     num_objects: int = typer.Option(
-        10, min=1, max=MAX_OBJECTS, help="Objects dropped into the twin scene."
+        10, min=0, max=MAX_OBJECTS, help="Objects dropped into the twin scene (0: none)."
     ),
     level: str = typer.Option("1", help=_LEVEL_HELP),
     depth_model: str = typer.Option("carmine", help=_DEPTH_HELP),
@@ -630,6 +630,9 @@ def twin_node(
     ),
     record_frames: Path = typer.Option(
         None, help="Write each published camera frame (the twin's own data) here as .npz."
+    ),
+    carry_plate: Path = typer.Option(
+        None, help="A tag board YAML held on the cup (for calibration head-camera --robot ros2)."
     ),
     fault_camera_paused: bool = typer.Option(
         False, "--fault-camera-paused", help="Fault: the head camera publishes nothing."
@@ -666,6 +669,7 @@ def twin_node(
         real_time_factor=real_time_factor,
         stamps=stamps,
         record_dir=record_frames,
+        carry_plate=carry_plate,
         fault_camera_paused=fault_camera_paused,
         fault_abort_after_s=fault_abort_after,
     )

@@ -519,7 +519,10 @@ class SimFetch:
         self.vacuum_log.append(VacuumEvent(self.now(), self.vacuum_on, self.vacuum_sealed()))
 
     def vacuum_sealed(self) -> bool:
-        return self.joint is not None and self.joint.attached
+        """A seal holds an object, or a plate carried on the cup (:meth:`carry_picture`)
+        while the vacuum is on."""
+        held = self.joint is not None and self.joint.attached
+        return held or (self.vacuum_on and bool(self._pictures))
 
     def vacuum_events(self, since: float) -> list[VacuumEvent]:
         return [e for e in self.vacuum_log if e.t >= since]

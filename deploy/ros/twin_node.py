@@ -101,6 +101,9 @@ class TwinNodeConfig:
     #: write each published camera frame (the twin's own data) to this folder as
     #: ``frame_<stamp ns>.npz``: rgb, depth (m), K, cam_to_base, stamp_ns, depth_encoding
     record_dir: Path | None = None
+    #: a tag board YAML: the twin's cup holds this printed plate (as a user presses one on
+    #: before ``calibration head-camera --robot ros2``); the vacuum then reports a seal
+    carry_plate: Path | None = None
     fault_camera_paused: bool = False  #: the head camera publishes nothing
     fault_abort_after_s: float = -1.0  #: >= 0: abort every goal this long after it starts
 
@@ -776,6 +779,11 @@ def serve_twin(
     _import_ros()  # a missing ROS install is an error before the scene is built
     t0 = time.perf_counter()
     twin = SimFetch(twin_cfg, cup_spec)
+    if node_cfg.carry_plate is not None:
+        from calibration.boards import load_board
+        from deploy.calibrate import carry_plate
+
+        carry_plate(twin, load_board(node_cfg.carry_plate), twin_cfg.calibration.seed)
     log.info("twin node: scene built in %.1f s", time.perf_counter() - t0)
     node = TwinNode(twin, rc, node_cfg)
     signals = (signal.SIGTERM, signal.SIGINT)
