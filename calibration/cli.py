@@ -14,6 +14,7 @@ import typer
 
 from sim.cli_common import fail, run_app, setup_logging
 from sim.errors import SimError
+from sim.files import json_default
 
 app = typer.Typer(add_completion=False, no_args_is_help=True, help="Sim-Suction calibration.")
 log = logging.getLogger("calibration")
@@ -50,20 +51,10 @@ def version() -> None:
 
 def _emit(summary: dict, as_json: bool, lines: list[str]) -> None:
     if as_json:
-        typer.echo(json.dumps(summary, default=_jsonable))
+        typer.echo(json.dumps(summary, default=json_default))
     else:
         for line in lines:
             typer.echo(line)
-
-
-def _jsonable(x):
-    if isinstance(x, np.ndarray):
-        return x.tolist()
-    if isinstance(x, np.generic):
-        return x.item()
-    if isinstance(x, Path):
-        return str(x)
-    raise TypeError(type(x).__name__)
 
 
 def _default_out(robot: str, rig_name: str, error_seed: int) -> Path:

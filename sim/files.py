@@ -118,3 +118,15 @@ def check_output_file(path: str | Path, option: str, overwrite: bool = False) ->
         )
     check_output_dir(path.parent, option)
     return path
+
+
+def json_default(o):
+    """``json.dumps(..., default=json_default)``: numpy arrays and scalars as lists and
+    numbers, paths as strings."""
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    if isinstance(o, np.generic):
+        return o.item()
+    if isinstance(o, Path):
+        return str(o)
+    raise TypeError(f"{type(o).__name__} is not JSON-serialisable")

@@ -34,7 +34,7 @@ from sim.depth_model import (
     sensing_record,
 )
 from sim.errors import ConfigError, DataFileError, SceneDirError
-from sim.files import atomic_write_text, load_npz
+from sim.files import atomic_write_text, json_default, load_npz
 from sim.objects.library import (
     MAX_EXTENT_M,
     MIN_EXTENT_M,
@@ -207,14 +207,6 @@ def sense_views(views: list[View], rng: np.random.Generator) -> None:
 
 def scene_name(seed: int) -> str:
     return f"scene_{seed:06d}"
-
-
-def _json_default(o):
-    if isinstance(o, np.ndarray):
-        return o.tolist()
-    if isinstance(o, np.generic):
-        return o.item()
-    raise TypeError(type(o))
 
 
 def _object_record(o) -> dict:
@@ -393,7 +385,7 @@ def _write_files(gen: GeneratedScene, tmp: Path, annotation, cup, extra_meta) ->
         **(extra_meta or {}),
     )
     # scene.json is what marks a scene readable: written last, and whole or not at all
-    atomic_write_text(tmp / "scene.json", json.dumps(meta, indent=1, default=_json_default))
+    atomic_write_text(tmp / "scene.json", json.dumps(meta, indent=1, default=json_default))
 
 
 @dataclass

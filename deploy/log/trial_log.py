@@ -77,6 +77,7 @@ from mcap.writer import Writer as McapWriter
 from deploy.ros import messages as rm
 from deploy.types import AttemptRecord, RobotObservation, VacuumEvent
 from sim.errors import SimError
+from sim.files import json_default
 
 FORMAT = "sim-suction-trials/2"
 #: formats this version reads: /1 logged the loop's wall clock beside the robot's, one
@@ -158,7 +159,7 @@ def encode_metadata(metadata: dict[str, Any]) -> dict[str, str]:
             out[k] = v
         else:
             try:
-                out[k] = json.dumps(v, default=_json_default, sort_keys=True)
+                out[k] = json.dumps(v, default=json_default, sort_keys=True)
             except (TypeError, ValueError) as e:
                 raise TrialLogError(f"metadata {k!r} is not JSON-serialisable: {e}") from e
             json_keys.append(k)
@@ -171,16 +172,6 @@ def decode_metadata(data: dict[str, str]) -> dict[str, Any]:
     data = dict(data)
     json_keys = set(json.loads(data.pop(_JSON_KEYS, "[]")))
     return {k: json.loads(v) if k in json_keys else v for k, v in data.items()}
-
-
-def _json_default(o: Any) -> Any:
-    if isinstance(o, np.ndarray):
-        return o.tolist()
-    if isinstance(o, np.generic):
-        return o.item()
-    if isinstance(o, Path):
-        return str(o)
-    raise TypeError(f"{type(o).__name__} is not JSON-serialisable")
 
 
 # ----------------------------------------------------------------------------- writing
