@@ -228,8 +228,8 @@ class SimFetch:
         check_depth_model(cfg.depth_model)
         self.renderer = Renderer(self.sapien_scene, cfg.camera)
         self._frames = 0  #: head-camera frames taken (seeds each frame's sensor noise)
+        #: SAPIEN per-scene entity id -> object id (rendered masks, vacuum contacts)
         self._id_map = {o.entity.per_scene_id: oid for oid, o in self.objects.items()}
-        self._by_entity = {o.entity.per_scene_id: oid for oid, o in self.objects.items()}
         self.vacuum_on = False
         self.joint: SuctionJoint | None = None
         self.held: int | None = None
@@ -555,7 +555,7 @@ class SimFetch:
         )
         if hit is None or hit.component is None:
             return
-        oid = self._by_entity.get(hit.component.entity.per_scene_id)
+        oid = self._id_map.get(hit.component.entity.per_scene_id)
         if oid is None:
             return
         if hit.distance - back > 0.004:  # the lip is not on the surface yet

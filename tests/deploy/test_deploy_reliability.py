@@ -96,7 +96,7 @@ class _NoTwin:
 class _TinyTwin:
     """Enough of SimFetch for ``run_picks`` to reach the prompt check against the scene."""
 
-    def __init__(self, cfg, cup):
+    def __init__(self, cfg, cup, calibration=None):
         self.objects = {1: SimpleNamespace(name="red box", color="red", category="box", level=1)}
         self.removed = []
 
