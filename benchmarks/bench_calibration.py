@@ -102,7 +102,7 @@ def board_pose_errors(rig: SimRig, K, dist, seed: int) -> dict:
     return out
 
 
-def run_seed(seed: int, views: int, poses: int) -> dict:
+def run_seed(seed: int, views: int, poses: int, head_camera: bool = True) -> dict:
     rec: dict = dict(seed=seed)
     t0 = time.perf_counter()
     rig = SimRig(error_seed=seed)
@@ -126,6 +126,9 @@ def run_seed(seed: int, views: int, poses: int) -> dict:
         rec["t_intrinsics_s"] = time.perf_counter() - t0
         K, dist = res.K, res.dist
         rec["board_pose"] = board_pose_errors(rig, K, dist, seed)
+        if not head_camera:
+            rec["seconds"] = time.perf_counter() - t0
+            return rec
         t1 = time.perf_counter()
         plate = load_board(DEFAULT_PLATE)
         pframes = rig_frames(rig, "plate", plate, poses, seed)
@@ -187,7 +190,9 @@ def table(recs: list[dict]) -> str:
             rows.append(
                 f"| board pose at {key} m, {src} (mm; deg) | {mm}; {deg} | 2 mm / 0.5 deg |"
             )
-    hc = [r["head_camera"] for r in recs]
+    hc = [r["head_camera"] for r in recs if "head_camera" in r]
+    if not hc:
+        return "\n".join(rows)
     rows.append(
         f"| head camera before (mm; deg) | {med_max([h['before_mm'] for h in hc])}; "
         f"{med_max([h['before_deg'] for h in hc])} | - |"
@@ -209,12 +214,14 @@ def main() -> None:
     ap.add_argument("--views", type=int, default=15)
     ap.add_argument("--poses", type=int, default=14)
     ap.add_argument("--fresh", action="store_true")
+    ap.add_argument("--no-head-camera", action="store_true", help="intrinsics and board pose only")
+    ap.add_argument("--tag", default="", help="name the records (seed_<s><tag>.json)")
     a = ap.parse_args()
     logging.basicConfig(level=logging.WARNING)
     folder = cache_dir("bench/calibration")
     recs = []
     for s in _seeds(a.seeds):
-        f = folder / f"seed_{s}.json"
+        f = folder / f"seed_{s}{a.tag}.json"
         if f.is_file() and not a.fresh:
             recs.append(json.loads(f.read_text()))
             continue
