@@ -106,7 +106,7 @@ def run_seed(seed: int, views: int, poses: int, head_camera: bool = True) -> dic
     rec: dict = dict(seed=seed)
     t0 = time.perf_counter()
     rig = SimRig(error_seed=seed)
-    out = cache_dir("bench/calibration") / f"seed_{seed}.yaml"
+    out = cache_dir("bench/calibration") / f"seed_{seed}_{time.time_ns()}.yaml"
     out.unlink(missing_ok=True)
     try:
         truth = rig.truth()
@@ -225,12 +225,13 @@ def main() -> None:
         if f.is_file() and not a.fresh:
             recs.append(json.loads(f.read_text()))
             continue
-        rec = run_seed(s, a.views, a.poses)
+        rec = run_seed(s, a.views, a.poses, not a.no_head_camera)
         atomic_write_text(f, json.dumps(rec, indent=1))
         recs.append(rec)
+        hc = rec.get("head_camera")
+        done = f", head camera {hc['after_mm']:.2f} mm / {hc['after_deg']:.3f} deg" if hc else ""
         print(
-            f"seed {s}: head camera {rec['head_camera']['after_mm']:.2f} mm / "
-            f"{rec['head_camera']['after_deg']:.3f} deg, {rec['seconds']:.0f} s",
+            f"seed {s}: fx {rec['intrinsics']['after']['fx']:+.3%}{done}, {rec['seconds']:.0f} s",
             flush=True,
         )
     print(table(recs))
