@@ -129,9 +129,9 @@ class BoardMotion:
 
     distance: tuple[float, float] = (0.4, 0.9)  #: m
     margin_px: float = 60.0  #: the board's centre stays this far inside the image
-    #: board normal away from the optical axis: well tilted views pin the focal length
-    #: (15 views at 0-45 deg left a 1-sigma of 1.3 px on fx, at 15-50 deg 0.8 px)
-    tilt_deg: tuple[float, float] = (15.0, 50.0)
+    #: board normal away from the optical axis (15-50 deg: fx error 0.13 -> 0.10 % median
+    #: over 10 seeds, but cx, cy 0.4 -> 0.7 px and no better board poses; kept at 0-45)
+    tilt_deg: tuple[float, float] = (0.0, 45.0)
     roll_deg: float = 30.0  #: +- in-plane rotation
 
 
