@@ -3,7 +3,7 @@
 Per seed ``s`` (the twin's believed camera is off by 4 mm / 0.3 deg / 0.5 % focal / 1 px
 principal point in directions drawn from ``s``; Carmine depth and colour noise):
 
-1. intrinsics: 15 views of the ChArUco board ``charuco:7x5:0.04:0.03`` held in front of
+1. intrinsics: 30 views of the ChArUco board ``charuco:7x5:0.04:0.03`` held in front of
    the head camera (``calibration intrinsics --robot sim``);
 2. board pose: a 3 x 4 AprilTag board (5 cm tags, A4) held facing the camera (tilt <= 30
    deg) at 0.6, 0.9 and 1.2 m, the head tilted up so that 1.2 m is above the table; its
@@ -211,7 +211,7 @@ def table(recs: list[dict]) -> str:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--seeds", default="0-9")
-    ap.add_argument("--views", type=int, default=15)
+    ap.add_argument("--views", type=int, default=30)
     ap.add_argument("--poses", type=int, default=14)
     ap.add_argument("--fresh", action="store_true")
     ap.add_argument("--no-head-camera", action="store_true", help="intrinsics and board pose only")

@@ -108,7 +108,7 @@ def intrinsics(
     board: str = typer.Option(
         "charuco:7x5:0.04:0.03", help="charuco:COLSxROWS:SQ:MARKER or a tag board YAML."
     ),
-    views: int = typer.Option(15, min=1, help="Views to take from --robot."),
+    views: int = typer.Option(30, min=1, help="Views to take from --robot (30 measured: fx within 0.2 %%)."),
     seed: int = typer.Option(0, help="Seed of the twin's board poses."),
     error_seed: int = typer.Option(0, help="Twin: seed of its calibration error."),
     ros_config: Path = typer.Option(None, help="ROS 2 interface YAML (--robot ros2)."),

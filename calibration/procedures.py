@@ -63,7 +63,7 @@ class IntrinsicsRun:
     """One ``calibration intrinsics`` run (logged whole in ``--json``)."""
 
     board: str = DEFAULT_BOARD
-    views: int = 15  #: views taken from a robot
+    views: int = 30  #: views taken from a robot (30: fx 0.07 % median vs 0.13 % with 15)
     seed: int = 0  #: the twin's board poses
 
 
