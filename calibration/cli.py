@@ -12,8 +12,7 @@ from pathlib import Path
 import numpy as np
 import typer
 
-from sim.cli_common import fail, run_app, setup_logging
-from sim.errors import SimError
+from sim.cli_common import run_app, setup_logging, user_errors
 from sim.files import json_default
 
 app = typer.Typer(add_completion=False, no_args_is_help=True, help="Sim-Suction calibration.")
@@ -25,20 +24,6 @@ _OUT_HELP = (
     "<cache>/calibration/<robot>/head_camera.yaml for ros2, "
     "<cache>/calibration/twin/error_seed_<N>.yaml for the twin."
 )
-
-
-def _user_errors(fn):
-    """Bad input (a SimError) ends the command with one red line and exit code 2."""
-    import functools
-
-    @functools.wraps(fn)
-    def wrapper(*args, **kwargs):
-        try:
-            return fn(*args, **kwargs)
-        except SimError as e:
-            fail(e)
-
-    return wrapper
 
 
 @app.command()
@@ -75,7 +60,7 @@ def _open_rig(robot: str, error_seed: int, ros_config: Path | None, workspace: P
 
 
 @app.command()
-@_user_errors
+@user_errors
 def board(
     board: str = typer.Option(
         "charuco:7x5:0.04:0.03", help="charuco:COLSxROWS:SQ:MARKER or a tag board YAML."
@@ -101,14 +86,16 @@ def board(
 
 
 @app.command()
-@_user_errors
+@user_errors
 def intrinsics(
     images: Path = typer.Option(None, help="A folder of board images (instead of --robot)."),
     robot: str = typer.Option(None, help=_ROBOT_HELP),
     board: str = typer.Option(
         "charuco:7x5:0.04:0.03", help="charuco:COLSxROWS:SQ:MARKER or a tag board YAML."
     ),
-    views: int = typer.Option(30, min=1, help="Views to take from --robot (30 measured: fx within 0.2 %%)."),
+    views: int = typer.Option(
+        30, min=1, help="Views to take from --robot (30 measured: fx within 0.2 %%)."
+    ),
     seed: int = typer.Option(0, help="Seed of the twin's board poses."),
     error_seed: int = typer.Option(0, help="Twin: seed of its calibration error."),
     ros_config: Path = typer.Option(None, help="ROS 2 interface YAML (--robot ros2)."),
@@ -174,7 +161,7 @@ def intrinsics(
 
 
 @app.command("board-pose")
-@_user_errors
+@user_errors
 def board_pose(
     image: Path = typer.Option(..., help="Colour image (PNG/JPG) of the board."),
     board: str = typer.Option(
@@ -247,7 +234,7 @@ def board_pose(
 
 
 @app.command("head-camera")
-@_user_errors
+@user_errors
 def head_camera(
     robot: str = typer.Option(..., help=_ROBOT_HELP),
     plate: str = typer.Option(

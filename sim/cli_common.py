@@ -26,6 +26,23 @@ def fail(e: Exception) -> None:
     raise typer.Exit(2)
 
 
+def user_errors(fn):
+    """Decorate a command: bad input (a :class:`SimError`) ends it with one red line and
+    exit code 2, also where the app is called without :func:`run_app` (tests' CliRunner)."""
+    import functools
+
+    from sim.errors import SimError
+
+    @functools.wraps(fn)
+    def wrapper(*args, **kwargs):
+        try:
+            return fn(*args, **kwargs)
+        except SimError as e:
+            fail(e)
+
+    return wrapper
+
+
 def run_app(app: typer.Typer) -> None:
     """Run a console script; user errors that escape a command end in one line, not a
     traceback: a :class:`SimError` (bad input, settings, files) or an ``OSError`` from the

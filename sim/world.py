@@ -81,10 +81,10 @@ def add_bin(scene: sapien.Scene, spec: BinSpec, friction: float = 0.5) -> sapien
     return b.build_static(name="bin")
 
 
-def render_mesh_arrays(spec: ObjectSpec):
-    """Flat-shaded triangle arrays: vertices unmerged so that rendered normals are the true
-    face normals of the mesh (smoothed vertex normals would bend them at every edge)."""
-    m = spec.mesh
+def flat_mesh_arrays(m):
+    """Flat-shaded triangle arrays of a trimesh: vertices unmerged so that rendered normals
+    are the true face normals of the mesh (smoothed vertex normals would bend them at every
+    edge)."""
     v = np.asarray(m.vertices[m.faces.reshape(-1)], np.float32)
     f = np.arange(len(v), dtype=np.uint32).reshape(-1, 3)
     n = np.repeat(np.asarray(m.face_normals, np.float32), 3, axis=0)
@@ -110,10 +110,7 @@ def build_object(
         shape = physx.PhysxCollisionShapeConvexMesh(vertices=verts, scale=one, material=mat)
         shape.set_density(density)
         body.attach(shape)
-    v, f, n = render_mesh_arrays(spec)
-    visual = srender.RenderBodyComponent()
-    rmat = srender.RenderMaterial(base_color=list(spec.rgba), roughness=0.7)
-    visual.attach(srender.RenderShapeTriangleMesh(v, f, n, np.zeros((len(v), 2), np.float32), rmat))
+    visual = _visual(spec.mesh, spec.rgba)
     ent = sapien.Entity()
     ent.set_name(name)
     ent.add_component(body)
@@ -161,5 +158,71 @@ def add_picture_plate(
     ent = sapien.Entity()
     ent.name = name
     ent.add_component(body)
+    scene.add_entity(ent)
+    return ent
+
+
+def _visual(mesh, rgba) -> srender.RenderBodyComponent:
+    v, f, n = flat_mesh_arrays(mesh)
+    visual = srender.RenderBodyComponent()
+    rmat = srender.RenderMaterial(base_color=list(rgba), roughness=0.7)
+    visual.attach(srender.RenderShapeTriangleMesh(v, f, n, np.zeros((len(v), 2), np.float32), rmat))
+    return visual
+
+
+def add_fixed_mesh(
+    scene: sapien.Scene,
+    mesh,
+    friction: float,
+    name: str,
+    rgba=(0.85, 0.85, 0.8, 1.0),
+    pose: sapien.Pose | None = None,
+) -> sapien.Entity:
+    """A static body whose collision shape is the triangle mesh itself (PhysX allows a
+    non-convex mesh on a static body: grooves, holes and dimples stay exact), e.g. a
+    testboard taped to the table. ``mesh``: a trimesh in the entity's frame (m)."""
+    mat = physx.PhysxMaterial(friction, friction, 0.0)
+    body = physx.PhysxRigidStaticComponent()
+    body.attach(
+        physx.PhysxCollisionShapeTriangleMesh(
+            np.asarray(mesh.vertices, np.float32),
+            np.asarray(mesh.faces, np.uint32),
+            np.ones(3, np.float32),
+            mat,
+        )
+    )
+    ent = sapien.Entity()
+    ent.set_name(name)
+    ent.add_component(body)
+    ent.add_component(_visual(mesh, rgba))
+    ent.set_pose(pose or sapien.Pose())
+    scene.add_entity(ent)
+    return ent
+
+
+def add_convex_body(
+    scene: sapien.Scene,
+    mesh,
+    density: float,
+    friction: float,
+    name: str,
+    rgba=(0.8, 0.6, 0.3, 1.0),
+    pose: sapien.Pose | None = None,
+) -> sapien.Entity:
+    """A dynamic body whose collision shape is the convex hull of ``mesh`` (for parts that
+    are convex: blocks, plates), of ``density`` kg/m^3. ``mesh`` in the entity's frame (m)."""
+    hull = mesh.convex_hull
+    mat = physx.PhysxMaterial(friction, friction, 0.0)
+    body = physx.PhysxRigidDynamicComponent()
+    shape = physx.PhysxCollisionShapeConvexMesh(
+        vertices=np.asarray(hull.vertices, np.float32), scale=np.ones(3, np.float32), material=mat
+    )
+    shape.set_density(density)
+    body.attach(shape)
+    ent = sapien.Entity()
+    ent.set_name(name)
+    ent.add_component(body)
+    ent.add_component(_visual(mesh, rgba))
+    ent.set_pose(pose or sapien.Pose())
     scene.add_entity(ent)
     return ent
