@@ -13,9 +13,9 @@ import trimesh
 
 from sim.errors import ConfigError
 from sim.grasp import Grasps, frame_from_approach
+from sim.suction import reference as ref
 from sim.suction.cup import load_cup
 from sim.suction.geometry import SceneGeometry
-from sim.suction import reference as ref
 
 TOP = 0.01
 CUPS = {name: load_cup(name) for name in ("bellows_15mm", "bellows_25mm")}
