@@ -219,3 +219,6 @@ class AttemptRecord:
     #: candidates' ``candidate_objects`` are these ids
     instances: np.ndarray | None = None
     segmenter: str = ""  #: the segmenter's name (policy.segmentation)
+    #: what a task other than picking records about the attempt, JSON-able (a testboard
+    #: trial: the cell, the candidate, both models' verdicts); {} for a pick
+    details: dict = field(default_factory=dict)

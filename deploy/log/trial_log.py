@@ -273,8 +273,9 @@ def attempt_messages(rec: AttemptRecord) -> list[tuple[str, Any, int]]:
         "cam_to_world": np.asarray(obs.cam_to_world, dtype=float).tolist(),
         "tf_frames": list(tf),
         "cloud_has_rgb": rec.cloud_rgb is not None,
+        "details": rec.details,
     }
-    text = json.dumps(outcome, allow_nan=True)
+    text = json.dumps(outcome, allow_nan=True, default=json_default)
     msgs.append((TOPIC_OUTCOME, rm.to_string(text), t_last + 1))
     return msgs
 
@@ -556,6 +557,7 @@ def _rebuild(msgs: dict[str, list[Any]], out: dict[str, Any]) -> AttemptRecord:
         timings={str(k): float(v) for k, v in out.get("timings", {}).items()},
         instances=None if inst_msg is None else rm.from_label_image(inst_msg),
         segmenter=str(out.get("segmenter", "")),
+        details=dict(out.get("details") or {}),
     )
 
 

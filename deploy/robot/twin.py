@@ -57,6 +57,8 @@ from sim.suction import seal
 from sim.suction.cup import CupSpec, load_cup
 from sim.suction.dynamics import OK, SuctionJoint
 from sim.suction.geometry import SceneGeometry
+from sim.suction.reference import REASONS as REFERENCE_REASONS
+from sim.suction.reference import reference_seal
 from sim.transforms import pose_to_matrix
 from sim.world import BinSpec, add_bin, add_picture_plate, new_scene
 
@@ -139,6 +141,10 @@ class TwinConfig:
     #: ns since 1970 at which the twin's clock starts (None: the wall clock when it is
     #: built), so that its stamps are dates like a real robot's and a log has one clock
     clock_start_ns: int | None = None
+    #: what decides whether the cup seals where it touches: "simsuction" (the dataset's
+    #: 960-ray model) or "reference" (sim.suction.reference, the finer lip model that judges
+    #: the seal models on the testboard, so a trial's outcome uses neither of them)
+    seal_model: str = "simsuction"
 
     @property
     def bin(self) -> bool:
@@ -154,6 +160,9 @@ class TwinObject:
     level: int
     entity: sapien.Entity
     mesh: trimesh.Trimesh = field(repr=False)
+
+
+SEAL_MODELS = ("simsuction", "reference")
 
 
 class SimFetch:
@@ -226,6 +235,12 @@ class SimFetch:
         self._target = q.copy()
         self._apply_targets(q, np.zeros_like(q))
         check_depth_model(cfg.depth_model)
+        if cfg.seal_model not in SEAL_MODELS:
+            raise ConfigError(
+                f"seal_model {cfg.seal_model!r}: choose one of {', '.join(SEAL_MODELS)}"
+            )
+        #: (object, tip and object pose) of the last no-seal verdict, not judged again
+        self._last_judged: tuple[int, np.ndarray] | None = None
         self.renderer = Renderer(self.sapien_scene, cfg.camera)
         self._frames = 0  #: head-camera frames taken (seeds each frame's sensor noise)
         #: SAPIEN per-scene entity id -> object id (rendered masks, vacuum contacts)
@@ -560,17 +575,24 @@ class SimFetch:
             return
         if hit.distance - back > 0.004:  # the lip is not on the surface yet
             return
+        here = np.concatenate([p, self.objects[oid].entity.pose.p, self.objects[oid].entity.pose.q])
+        if self._last_judged is not None:
+            last_oid, last_here = self._last_judged
+            if last_oid == oid and np.abs(last_here - here).max() < 2e-4:
+                return  # judged no seal here already: neither the cup nor the object moved
         contact = np.asarray(hit.position, float)
         g = Grasps([oid], [contact], [m[:3, :3]])
-        res = seal.simsuction_seal(self.geometry(), g, self.cup)
+        if self.cfg.seal_model == "reference":
+            res = reference_seal(self.geometry(), g, self.cup)
+            why = REFERENCE_REASONS[int(res.reason[0])]
+        else:
+            res = seal.simsuction_seal(self.geometry(), g, self.cup)
+            why = f"{seal.REASONS[int(res.reason[0])]} (strain {res.max_strain[0]:.3f})"
         if not res.ok[0]:
-            log.debug(
-                "no seal on object %d: %s (strain %.3f)",
-                oid,
-                seal.REASONS[int(res.reason[0])],
-                res.max_strain[0],
-            )
+            log.debug("no seal on object %d: %s", oid, why)
+            self._last_judged = (oid, here)
         if res.ok[0]:
+            self._last_judged = None
             # the joint frame is the lip where it is now (pressed in or not): zero stretch
             self.joint = SuctionJoint(
                 self.sapien_scene,
@@ -581,6 +603,30 @@ class SimFetch:
             )
             self.held = oid
             self.vacuum_log.append(VacuumEvent(self.now(), True, True))
+
+    def add_parts(self, parts, settle_s: float = 0.5) -> list[int]:
+        """Put fixtures on the table, e.g. a testboard: ``parts`` are (name, mesh in the
+        world frame (m), loose) items; a loose part is a dynamic PLA body (its convex
+        hull), the others are static bodies with their exact meshes (taped down). They
+        become objects of the twin (ids after the clutter's): rendered masks, vacuum,
+        seal and lift work on them as on any object. Returns their ids."""
+        from sim.world import add_convex_body, add_fixed_mesh
+
+        ids = []
+        next_id = max(self.objects, default=0) + 1
+        for k, (name, mesh, loose) in enumerate(parts):
+            oid = next_id + k
+            if loose:
+                ent = add_convex_body(self.sapien_scene, mesh, 1240.0, 0.5, name)
+            else:
+                ent = add_fixed_mesh(self.sapien_scene, mesh, 0.5, name)
+            self.objects[oid] = TwinObject(oid, name, "fixture", "", 0, ent, mesh)
+            self._id_map[ent.per_scene_id] = oid
+            ids.append(oid)
+        for _ in range(round(settle_s / self.cfg.timestep)):
+            self._step()
+        self.start_positions = self.object_positions()
+        return ids
 
     def geometry(self) -> SceneGeometry:
         """Exact ray-casting geometry of the objects at their current poses."""

@@ -101,8 +101,15 @@ class SuctionJoint:
         self.in_obj = obj.pose.inv() * contact
         self.in_cup = cup_entity.pose.inv() * contact
         body = obj.find_component_by_type(sapien.physx.PhysxRigidDynamicComponent)
-        body.wake_up()
-        self.drive = scene.create_drive(cup_entity, self.in_cup, obj, self.in_obj)
+        if body is not None:
+            body.wake_up()
+            self.drive = scene.create_drive(cup_entity, self.in_cup, obj, self.in_obj)
+            self._drive_on = obj
+        else:
+            # a static object (a fixture taped down) cannot carry a drive: the cup is held
+            # to the world at the contact, and pulling away stretches it until it breaks
+            self.drive = scene.create_drive(None, obj.pose * self.in_obj, cup_entity, self.in_cup)
+            self._drive_on = cup_entity
         f_imp, t_imp = cup.force_limit * dt, cup.torque_limit * dt
         for setter in (
             self.drive.set_drive_property_x,
@@ -141,9 +148,10 @@ class SuctionJoint:
 
     def release(self) -> None:
         if self.attached:
-            self.obj.remove_component(self.drive)
+            self._drive_on.remove_component(self.drive)
             body = self.obj.find_component_by_type(sapien.physx.PhysxRigidDynamicComponent)
-            body.wake_up()
+            if body is not None:
+                body.wake_up()
             self.attached = False
 
 
