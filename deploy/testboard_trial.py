@@ -212,6 +212,14 @@ def run_trial(
         )
     planner = make_planner(robot.workspace, board.cup, PlanConfig(), robot.description)
     home = np.array(robot.workspace.home)
+    centre = loc.world_T_board @ np.array([board.size[0] / 2, board.size[1] / 2, board.top_z, 1])
+    above = centre[:3] + np.array([0.0, 0.0, cfg.pregrasp])
+    if planner.solve(above, np.array([0.0, 0.0, -1.0]), robot.joint_positions(), home) is None:
+        raise ConfigError(
+            f"the testboard's centre at {np.round(centre[:3], 3).tolist()} m (table frame, "
+            f"located by {loc.how}) is out of the arm's reach: put the board in front of the "
+            "robot, within about 0.3 m of the table's centre"
+        )
     err = {}
     if truth is not None:
         centre = np.array([board.size[0] / 2, board.size[1] / 2, board.top_z])

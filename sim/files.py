@@ -8,6 +8,7 @@ crash or a full disk never leaves a half-written file in place of a good one.
 from __future__ import annotations
 
 import os
+import stat
 import tempfile
 import zipfile
 from collections.abc import Iterable, Iterator
@@ -20,6 +21,20 @@ import numpy as np
 from sim.errors import DataFileError, OutputPathError
 
 
+def _umask() -> int:
+    """The process's umask, read without changing it where Linux tells it (os.umask sets
+    it to read it, which another thread creating a file at that moment would see)."""
+    try:
+        for line in Path("/proc/self/status").read_text().splitlines():
+            if line.startswith("Umask:"):
+                return int(line.split()[1], 8)
+    except (OSError, ValueError, IndexError):
+        pass
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return mask
+
+
 @contextmanager
 def atomic_open(path: str | Path, mode: str = "w", **kw) -> Iterator[IO]:
     """Open a temporary file next to ``path``; on a clean exit it is fsynced and renamed
@@ -27,6 +42,11 @@ def atomic_open(path: str | Path, mode: str = "w", **kw) -> Iterator[IO]:
     path = Path(path)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     try:
+        # mkstemp makes the file private (0600); a written result gets the mode any new
+        # file gets (0666 less the umask), or keeps the mode of the file it replaces
+        mask = _umask()
+        mode_bits = stat.S_IMODE(path.stat().st_mode) if path.exists() else 0o666 & ~mask
+        os.chmod(tmp, mode_bits)
         with os.fdopen(fd, mode, **kw) as f:
             yield f
             f.flush()
