@@ -170,6 +170,16 @@ def _visual(mesh, rgba) -> srender.RenderBodyComponent:
     return visual
 
 
+def _add_entity(scene, name, body, mesh, rgba, pose) -> sapien.Entity:
+    ent = sapien.Entity()
+    ent.set_name(name)
+    ent.add_component(body)
+    ent.add_component(_visual(mesh, rgba))
+    ent.set_pose(pose or sapien.Pose())
+    scene.add_entity(ent)
+    return ent
+
+
 def add_fixed_mesh(
     scene: sapien.Scene,
     mesh,
@@ -191,13 +201,7 @@ def add_fixed_mesh(
             mat,
         )
     )
-    ent = sapien.Entity()
-    ent.set_name(name)
-    ent.add_component(body)
-    ent.add_component(_visual(mesh, rgba))
-    ent.set_pose(pose or sapien.Pose())
-    scene.add_entity(ent)
-    return ent
+    return _add_entity(scene, name, body, mesh, rgba, pose)
 
 
 def add_convex_body(
@@ -219,10 +223,4 @@ def add_convex_body(
     )
     shape.set_density(density)
     body.attach(shape)
-    ent = sapien.Entity()
-    ent.set_name(name)
-    ent.add_component(body)
-    ent.add_component(_visual(mesh, rgba))
-    ent.set_pose(pose or sapien.Pose())
-    scene.add_entity(ent)
-    return ent
+    return _add_entity(scene, name, body, mesh, rgba, pose)
