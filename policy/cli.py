@@ -283,6 +283,61 @@ def eval_cmd(
         typer.echo(f"csv: {csv_path}")
 
 
+@app.command(name="train")
+def train_cmd(
+    data: list[Path] = typer.Option(..., help="`sim dataset` folder(s) of labelled scenes."),
+    out: Path = typer.Option(..., help="Checkpoint file; metrics CSV and loss PNG go beside it."),
+    config: str = typer.Option("small", help="Network: small (CPU) | paper (GPU)."),
+    epochs: int = typer.Option(10, min=1, help="Total epochs (a resumed run continues to it)."),
+    batch: int = typer.Option(4, min=1, help="Crops per optimizer step."),
+    points: int = typer.Option(10_000, min=1, help="Points per crop (paper: 10000)."),
+    lr: float = typer.Option(1e-3, help="Adam learning rate."),
+    val_fraction: float = typer.Option(0.1, help="Share of scenes held out, in [0, 1)."),
+    seed: int = typer.Option(0, min=0, help="Seed of weights, split, crops and order."),
+    device: str = typer.Option("cpu", help="cpu | cuda."),
+    resume: bool = typer.Option(False, "--resume", help="Continue the run saved at --out."),
+    as_json: bool = typer.Option(False, "--json", help="Print one JSON object on stdout."),
+) -> None:
+    """Train the PointNet++ suction affordance on labelled scenes.
+
+    Exit status 0 when trained, 2 for bad input or options (nothing is written)."""
+    _setup_logging()
+    from policy.pointnet.train import TrainConfig, train
+
+    try:
+        cfg = TrainConfig(
+            data=tuple(str(d) for d in data),
+            out=str(out),
+            config=config,
+            epochs=epochs,
+            batch=batch,
+            points=points,
+            lr=lr,
+            val_fraction=val_fraction,
+            seed=seed,
+            device=device,
+            resume=resume,
+        )
+        res = train(cfg)
+    except SimError as e:
+        _fail(e)
+    if as_json:
+        print(json.dumps(res.to_json(), default=float))
+    else:
+        m = res.last
+        if m is None:
+            typer.echo(f"nothing to run: {res.checkpoint} is at epoch {res.epoch}")
+        else:
+            typer.echo(
+                f"epoch {m.epoch}: train MSE {m.train_loss:.4f}, validation MSE "
+                f"{m.val_mse:.4f}, top precision {m.val_precision:.3f} "
+                f"({res.train_scenes} train / {len(res.val_scenes)} validation scenes)"
+            )
+        typer.echo(
+            f"checkpoint: {res.checkpoint}\nmetrics: {res.metrics_csv}\ncurve: {res.loss_png}"
+        )
+
+
 def main() -> None:
     run_app(app)
 

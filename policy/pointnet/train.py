@@ -1,0 +1,447 @@
+"""Train the PointNet++ affordance on labelled scene directories (``policy train``).
+
+Adam on the paper's MSE loss (:func:`score_loss`), a step decay of the learning rate and
+of the BatchNorm momentum (PointNet++: 0.5 halving towards 0.01), validation on whole
+held-out scenes each epoch, and after each epoch: a row of the metrics CSV (flushed), the
+loss-curve PNG and the checkpoint (atomic), all next to each other. Every random draw
+(crops, augmentation, batch order, dropout) is a function of (seed, epoch), so a run
+resumed from its checkpoint gives the weights an uninterrupted run gives.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import math
+import os
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from policy.pointnet.checkpoint import (
+    CheckpointError,
+    TrainingState,
+    load_checkpoint,
+    save_checkpoint,
+)
+from policy.pointnet.data import SceneCrops, SceneSet, find_scenes, split_by_scene
+from policy.pointnet.model import CONFIGS, build_model, score_loss, set_bn_momentum
+from sim.errors import ConfigError
+from sim.files import atomic_write_bytes, check_output_dir
+
+DEVICES = ("cpu", "cuda")
+#: BatchNorm momentum at epoch 0 and its floor (PointNet++'s BN decay 0.5 -> 0.99)
+BN_MOMENTUM_START, BN_MOMENTUM_MIN = 0.5, 0.01
+METRIC_FIELDS = (
+    "epoch",
+    "step",
+    "lr",
+    "bn_momentum",
+    "train_loss",
+    "val_mse",
+    "val_precision",
+    "seconds",
+)
+#: TrainConfig fields a resumed run may change (the rest must match the checkpoint's run)
+_RESUMABLE = ("epochs", "resume", "device", "out")
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """One training run. Lengths in m; ``lr`` per optimizer step."""
+
+    data: tuple[str, ...]  #: `sim dataset` folders (or single scene directories)
+    out: str  #: checkpoint path; the metrics CSV and loss PNG are written beside it
+    config: str = "small"  #: network: ``small`` (CPU) or ``paper`` (GPU, the paper's)
+    epochs: int = 10  #: total epochs; a resumed run continues up to this many
+    batch: int = 4  #: crops per optimizer step
+    lr: float = 1e-3  #: Adam learning rate at epoch 0
+    weight_decay: float = 1e-4  #: Adam L2 penalty
+    points: int = 10_000  #: points per crop (paper: 10 000); fewer: faster, less context
+    crops_per_scene: int = 1  #: crops drawn from each training scene per epoch
+    val_fraction: float = 0.1  #: share of scenes held out whole for validation (0: none)
+    seed: int = 0  #: weights, split, crops, augmentation, batch order and dropout
+    device: str = "cpu"  #: ``cpu`` or ``cuda``
+    resume: bool = False  #: continue the run whose checkpoint is at ``out``
+    lr_decay: float = 0.7  #: learning-rate factor every ``decay_every`` epochs
+    bn_decay: float = 0.5  #: BatchNorm momentum factor every ``decay_every`` epochs
+    decay_every: int = 20  #: epochs between decay steps
+    precision_top: float = 0.01  #: validation precision over this top-scored share of a crop
+
+    def __post_init__(self):
+        object.__setattr__(self, "data", tuple(str(d) for d in self.data))
+        object.__setattr__(self, "out", str(self.out))
+        if self.config not in CONFIGS:
+            raise ConfigError(f"--config {self.config!r}: use one of {', '.join(CONFIGS)}")
+        for name, opt in (
+            ("epochs", "--epochs"),
+            ("batch", "--batch"),
+            ("points", "--points"),
+            ("crops_per_scene", "crops_per_scene"),
+            ("decay_every", "decay_every"),
+        ):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or v < 1:
+                raise ConfigError(f"{opt} {v!r}: must be an integer >= 1")
+        if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
+            raise ConfigError(f"seed {self.seed!r}: seeds are integers >= 0")
+        if not (math.isfinite(self.lr) and self.lr > 0):
+            raise ConfigError(f"lr {self.lr}: must be a positive number")
+        if not (math.isfinite(self.weight_decay) and self.weight_decay >= 0):
+            raise ConfigError(f"weight_decay {self.weight_decay}: must be >= 0")
+        if not 0.0 <= self.val_fraction < 1.0:
+            raise ConfigError(f"val_fraction {self.val_fraction}: must be in [0, 1)")
+        for name in ("lr_decay", "bn_decay", "precision_top"):
+            v = getattr(self, name)
+            if not 0.0 < v <= 1.0:
+                raise ConfigError(f"{name} {v}: must be in (0, 1]")
+        if self.device not in DEVICES:
+            raise ConfigError(f"--device {self.device!r}: use one of {', '.join(DEVICES)}")
+
+    def to_dict(self) -> dict:
+        d = asdict(self)
+        d["data"] = list(self.data)
+        return d
+
+    @property
+    def metrics_path(self) -> Path:
+        p = Path(self.out)
+        return p.with_name(f"{p.stem}_metrics.csv")
+
+    @property
+    def curve_path(self) -> Path:
+        p = Path(self.out)
+        return p.with_name(f"{p.stem}_loss.png")
+
+
+@dataclass(frozen=True)
+class EpochMetrics:
+    """One epoch's row of the metrics CSV; ``val_*`` are NaN without a validation split."""
+
+    epoch: int  #: epochs completed (1-based)
+    step: int  #: optimizer steps taken in all
+    lr: float
+    bn_momentum: float
+    train_loss: float  #: mean MSE over the epoch's training crops
+    val_mse: float  #: MSE over every point of the validation crops
+    val_precision: float  #: share of the top-scored points of a crop with label > 0.5
+    seconds: float  #: wall time of the epoch
+
+
+@dataclass(frozen=True)
+class TrainSummary:
+    """What :func:`train` did."""
+
+    checkpoint: str
+    metrics_csv: str
+    loss_png: str
+    epoch: int  #: epochs completed in all
+    epochs_run: int  #: epochs run by this call
+    resumed_from: int | None  #: the checkpoint's epoch when resumed, else None
+    steps: int
+    train_scenes: int
+    val_scenes: tuple[str, ...]
+    last: EpochMetrics | None  #: the final epoch's metrics (None: nothing left to run)
+    device: str
+
+    def to_json(self) -> dict:
+        d = asdict(self)
+        d["val_scenes"] = list(self.val_scenes)
+        if d["last"] is not None:  # JSON has no NaN: no validation split gives null
+            d["last"] = {k: None if v != v else v for k, v in d["last"].items()}
+        return d
+
+
+def lr_at(cfg: TrainConfig, epoch: int) -> float:
+    """Learning rate of 0-based ``epoch``."""
+    return cfg.lr * cfg.lr_decay ** (epoch // cfg.decay_every)
+
+
+def bn_momentum_at(cfg: TrainConfig, epoch: int) -> float:
+    """BatchNorm momentum of 0-based ``epoch``."""
+    return max(BN_MOMENTUM_START * cfg.bn_decay ** (epoch // cfg.decay_every), BN_MOMENTUM_MIN)
+
+
+def _device(name: str) -> torch.device:
+    if name == "cuda" and not torch.cuda.is_available():
+        raise ConfigError("--device cuda: no CUDA device is available to torch; use --device cpu")
+    return torch.device(name)
+
+
+def _cpu(obj):
+    """``obj`` with every tensor moved to the CPU (a checkpoint is device-free)."""
+    if isinstance(obj, torch.Tensor):
+        return obj.detach().cpu()
+    if isinstance(obj, dict):
+        return {k: _cpu(v) for k, v in obj.items()}
+    if isinstance(obj, list | tuple):
+        return type(obj)(_cpu(v) for v in obj)
+    return obj
+
+
+def _seed_of(*key: int) -> int:
+    return int(np.random.default_rng(list(key)).integers(2**62))
+
+
+def dataset_record(cfg: TrainConfig, scenes: SceneSet, train_ids, val_ids) -> dict:
+    """The checkpoint's description of the training data and run."""
+    return dict(
+        dirs=[str(d) for d in scenes.dirs],
+        num_scenes=len(scenes.scenes),
+        train_scenes=list(train_ids),
+        val_scenes=list(val_ids),
+        points_per_crop=cfg.points,
+        crops_per_scene=cfg.crops_per_scene,
+        val_fraction=cfg.val_fraction,
+        seed=cfg.seed,
+        train_config=cfg.to_dict(),
+    )
+
+
+def _check_resumable(cfg: TrainConfig, record: dict, path: Path, ids: list[str]) -> None:
+    old = record.get("train_config")
+    if not isinstance(old, dict):
+        raise CheckpointError(
+            f"--resume {path}: the checkpoint records no training run; it cannot be resumed"
+        )
+    new = cfg.to_dict()
+    diff = [
+        f"{k}: {old.get(k)!r} -> {new[k]!r}"
+        for k in new
+        if k not in _RESUMABLE and old.get(k) != new[k]
+    ]
+    if diff:
+        raise ConfigError(
+            f"--resume {path}: the run was made with other settings ({'; '.join(diff)}); "
+            "resume with the same settings (only --epochs and --device may change)"
+        )
+    if sorted(ids) != sorted(record.get("train_scenes", []) + record.get("val_scenes", [])):
+        raise ConfigError(
+            f"--resume {path}: the --data folders now hold other scenes than the run was "
+            f"trained on ({record.get('num_scenes')} then, {len(ids)} now); resume on the "
+            "same scenes or start a new run"
+        )
+
+
+def _evaluate(model, ds: SceneCrops | None, cfg: TrainConfig, device) -> tuple[float, float]:
+    """(MSE over all points, mean top-scored precision) of the validation crops."""
+    if ds is None:
+        return math.nan, math.nan
+    model.eval()
+    k = max(1, round(cfg.precision_top * cfg.points))
+    se, n_pts, prec = 0.0, 0, []
+    with torch.no_grad():
+        for start in range(0, len(ds), cfg.batch):
+            b = ds.batch(range(start, min(start + cfg.batch, len(ds))))
+            scores = model(b["xyz"].to(device), b["normals"].to(device)).cpu().double()
+            labels = b["labels"].double()
+            se += float(((scores - labels) ** 2).sum())
+            n_pts += labels.numel()
+            top = scores.topk(k, dim=1).indices
+            prec.extend((labels.gather(1, top) > 0.5).double().mean(1).tolist())
+    return se / n_pts, float(np.mean(prec))
+
+
+def _read_rows(path: Path, upto: int) -> list[dict]:
+    if not path.is_file():
+        return []
+    with open(path, newline="") as f:
+        return [r for r in csv.DictReader(f) if int(r["epoch"]) <= upto]
+
+
+def _write_rows(path: Path, rows: list[dict]) -> None:
+    with open(path, "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=METRIC_FIELDS)
+        w.writeheader()
+        w.writerows(rows)
+        f.flush()
+        os.fsync(f.fileno())
+
+
+def _append_row(path: Path, m: EpochMetrics) -> None:
+    with open(path, "a", newline="") as f:
+        csv.DictWriter(f, fieldnames=METRIC_FIELDS).writerow(asdict(m))
+        f.flush()
+        os.fsync(f.fileno())
+
+
+def plot_curve(csv_path: Path, png_path: Path) -> None:
+    """The loss curves (training and validation MSE per epoch) of a metrics CSV as a PNG."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    from matplotlib.figure import Figure
+
+    rows = _read_rows(csv_path, upto=2**62)
+    ep = [int(r["epoch"]) for r in rows]
+    fig = Figure(figsize=(5, 3.2), dpi=100)
+    ax = fig.add_subplot()
+    ax.plot(ep, [float(r["train_loss"]) for r in rows], "o-", label="train")
+    val = [float(r["val_mse"]) for r in rows]
+    if any(math.isfinite(v) for v in val):
+        ax.plot(ep, val, "s-", label="validation")
+    ax.set_xlabel("epoch")
+    ax.set_ylabel("MSE")
+    ax.set_yscale("log")
+    ax.grid(alpha=0.3)
+    ax.legend()
+    fig.tight_layout()
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png")
+    atomic_write_bytes(png_path, buf.getvalue())
+
+
+def _progress(enabled: bool):
+    from rich.console import Console
+    from rich.progress import (
+        BarColumn,
+        MofNCompleteColumn,
+        Progress,
+        TextColumn,
+        TimeRemainingColumn,
+    )
+
+    return Progress(
+        TextColumn("{task.description}"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TimeRemainingColumn(),
+        console=Console(stderr=True),
+        disable=not enabled,
+    )
+
+
+def train(cfg: TrainConfig, progress: bool = True) -> TrainSummary:
+    """Train (or, with ``cfg.resume``, continue training) and return a summary.
+
+    Everything is checked before the first step: the device, the data (:func:`find_scenes`
+    refuses no scenes, unlabelled scenes, mixed cups), the output path (an existing
+    checkpoint is refused unless resuming) and, when resuming, that the checkpoint's run
+    had the same settings and scenes. Raises :class:`ConfigError` (or a subclass) for those.
+    """
+    device = _device(cfg.device)
+    out = Path(cfg.out)
+    if out.is_dir():
+        raise ConfigError(f"--out {out}: is a folder; give a checkpoint file name (run.pt)")
+    check_output_dir(out.parent, "--out")
+    if cfg.resume and not out.is_file():
+        raise ConfigError(f"--resume: no checkpoint at {out} to resume; drop --resume to start")
+    if not cfg.resume and out.exists():
+        raise ConfigError(
+            f"--out {out}: a checkpoint exists; pass --resume to continue its run, or choose "
+            "another name"
+        )
+    scenes = find_scenes(cfg.data)
+    train_ids, val_ids = split_by_scene(scenes.ids, cfg.val_fraction, cfg.seed)
+    by_id = {s.scene_id: s for s in scenes.scenes}
+    train_ds = SceneCrops(
+        [by_id[i] for i in train_ids], cfg.points, cfg.seed, True, cfg.crops_per_scene
+    )
+    # validation: other seed stream, no augmentation, epoch 0 always (the same crops)
+    val_ds = (
+        SceneCrops([by_id[i] for i in val_ids], cfg.points, cfg.seed + 1, False, 1)
+        if val_ids
+        else None
+    )
+    record = dataset_record(cfg, scenes, train_ids, val_ids)
+
+    model = build_model(cfg.config, seed=cfg.seed).to(device)
+    opt = torch.optim.Adam(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
+    start, step, resumed_from = 0, 0, None
+    if cfg.resume:
+        ck = load_checkpoint(out, expect_config=cfg.config, expect_cup=scenes.cup)
+        _check_resumable(cfg, ck.dataset, out, scenes.ids)
+        if ck.training.optimizer is None:
+            raise CheckpointError(f"--resume {out}: the checkpoint holds no optimizer state")
+        model.load_state_dict(ck.model.state_dict())
+        opt.load_state_dict(ck.training.optimizer)
+        start, step, resumed_from = ck.training.epoch, ck.training.step, ck.training.epoch
+    csv_path, png_path = cfg.metrics_path, cfg.curve_path
+    _write_rows(csv_path, _read_rows(csv_path, upto=start) if cfg.resume else [])
+
+    n_batches = math.ceil(len(train_ds) / cfg.batch)
+    last = None
+    devices = [device.index or 0] if device.type == "cuda" else []
+    with torch.random.fork_rng(devices=devices), _progress(progress) as bar:
+        task = bar.add_task("train", total=(max(cfg.epochs - start, 0)) * n_batches)
+        for epoch in range(start, cfg.epochs):
+            t0 = time.perf_counter()
+            lr, bn = lr_at(cfg, epoch), bn_momentum_at(cfg, epoch)
+            for g in opt.param_groups:
+                g["lr"] = lr
+            set_bn_momentum(model, bn)
+            train_ds.set_epoch(epoch)
+            order = np.random.default_rng([cfg.seed, 11, epoch]).permutation(len(train_ds))
+            torch.manual_seed(_seed_of(cfg.seed, 13, epoch))  # dropout
+            model.train()
+            total, count = 0.0, 0
+            for b0 in range(0, len(order), cfg.batch):
+                b = train_ds.batch(order[b0 : b0 + cfg.batch])
+                scores = model(b["xyz"].to(device), b["normals"].to(device))
+                loss = score_loss(scores, b["labels"].to(device))
+                opt.zero_grad(set_to_none=True)
+                loss.backward()
+                opt.step()
+                step += 1
+                n = len(b["xyz"])
+                total += float(loss.detach()) * n
+                count += n
+                bar.update(
+                    task,
+                    advance=1,
+                    description=f"epoch {epoch + 1}/{cfg.epochs} loss {total / count:.4f}",
+                )
+            val_mse, val_prec = _evaluate(model, val_ds, cfg, device)
+            last = EpochMetrics(
+                epoch + 1,
+                step,
+                lr,
+                bn,
+                total / count,
+                val_mse,
+                val_prec,
+                round(time.perf_counter() - t0, 3),
+            )
+            # the row before the checkpoint: a crash between them reruns this epoch, whose
+            # row a resume drops (rows past the checkpoint's epoch are discarded)
+            _append_row(csv_path, last)
+            plot_curve(csv_path, png_path)
+            save_checkpoint(
+                out,
+                model,
+                scenes.cup,
+                scenes.depth_model,
+                dataset=record,
+                training=TrainingState(epoch + 1, step, _cpu(opt.state_dict())),
+            )
+    if cfg.epochs <= start and not png_path.exists() and csv_path.is_file():
+        plot_curve(csv_path, png_path)
+    return TrainSummary(
+        checkpoint=str(out),
+        metrics_csv=str(csv_path),
+        loss_png=str(png_path),
+        epoch=max(start, cfg.epochs),
+        epochs_run=max(cfg.epochs - start, 0),
+        resumed_from=resumed_from,
+        steps=step,
+        train_scenes=len(train_ids),
+        val_scenes=tuple(val_ids),
+        last=last,
+        device=cfg.device,
+    )
+
+
+__all__ = [
+    "DEVICES",
+    "METRIC_FIELDS",
+    "EpochMetrics",
+    "TrainConfig",
+    "TrainSummary",
+    "bn_momentum_at",
+    "lr_at",
+    "plot_curve",
+    "train",
+]

@@ -1,0 +1,315 @@
+"""`policy train`: crops are K-nearest balls with labels aligned and a rigid augmentation,
+the validation split is by scene and deterministic, a 2-epoch run writes its CSV, curve and
+a loadable checkpoint, a resumed run ends on the uninterrupted run's weights, and bad data
+is refused with messages that say what to do."""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+
+import numpy as np
+import pytest
+import torch
+from typer.testing import CliRunner
+
+from policy.cli import app
+from policy.pointnet.checkpoint import load_checkpoint
+from policy.pointnet.data import (
+    MAX_TILT,
+    SceneCrops,
+    TrainDataError,
+    find_scenes,
+    split_by_scene,
+)
+from policy.pointnet.train import METRIC_FIELDS, TrainConfig, train
+from sim.depth_model import sensing_record
+from sim.errors import ConfigError
+from sim.scene_dir import FORMAT_VERSION, scene_name
+from sim.suction.cup import load_cup
+
+
+@pytest.fixture(autouse=True, scope="module")
+def one_thread():
+    # the development machine's 2 cores are shared with long jobs
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)
+
+
+def boxes_scene(seed: int, n: int = 1500):
+    """A 30 cm ground square with two boxes: points (m), normals, labels (1 on the boxes'
+    top faces, 0 elsewhere)."""
+    rng = np.random.default_rng(seed)
+    pts, nrm, lab = [], [], []
+    g = np.c_[rng.uniform(-0.15, 0.15, (n, 2)), np.zeros(n)]
+    for cx in (-0.07, 0.07):
+        g = g[(np.abs(g[:, 0] - cx) > 0.03) | (np.abs(g[:, 1]) > 0.03)]
+    pts.append(g)
+    nrm.append(np.tile([0.0, 0.0, 1.0], (len(g), 1)))
+    lab.append(np.zeros(len(g)))
+    for cx in (-0.07, 0.07):
+        h = rng.uniform(0.03, 0.08)
+        u = rng.uniform(-0.03, 0.03, (n // 4, 2))
+        pts.append(np.c_[cx + u[:, 0], u[:, 1], np.full(len(u), h)])
+        nrm.append(np.tile([0.0, 0.0, 1.0], (len(u), 1)))
+        lab.append(np.ones(len(u)))
+        v = rng.uniform(-0.03, 0.03, n // 8)
+        w = rng.uniform(0.0, h, n // 8)
+        pts.append(np.c_[np.full(len(v), cx + 0.03), v, w])  # one side face, facing +x
+        nrm.append(np.tile([1.0, 0.0, 0.0], (len(v), 1)))
+        lab.append(np.zeros(len(v)))
+    return (np.concatenate(a).astype(np.float32) for a in (pts, nrm, lab))
+
+
+def write_fake_scene(root, seed: int, cup="bellows_15mm", labels: bool = True):
+    """A scene directory in the real format (docs/dataset.md, sim.scene_dir's readers)."""
+    d = root / scene_name(seed)
+    d.mkdir(parents=True)
+    p, nr, lb = boxes_scene(seed)
+    seg = np.where(p[:, 2] > 0, 1, 0).astype(np.int32)
+    np.savez_compressed(
+        d / "cloud.npz",
+        points=p,
+        normals=nr,
+        seg=seg,
+        rgb=np.full((len(p), 3), 128, np.uint8),
+        view=np.zeros(len(p), np.int16),
+    )
+    if labels:
+        np.savez_compressed(d / "labels.npz", score=lb)
+    meta = dict(
+        version=FORMAT_VERSION,
+        seed=seed,
+        objects=[],
+        cup=load_cup(cup).to_dict(),
+        sensing=sensing_record("ideal"),
+        generator=dict(depth_model="ideal"),
+    )
+    (d / "scene.json").write_text(json.dumps(meta))
+    return d
+
+
+@pytest.fixture(scope="module")
+def data_dir(tmp_path_factory):
+    root = tmp_path_factory.mktemp("dataset")
+    for s in range(3):
+        write_fake_scene(root, s)
+    return root
+
+
+def cfg_for(data_dir, out, **kw) -> TrainConfig:
+    base = dict(
+        data=(str(data_dir),),
+        out=str(out),
+        config="small",
+        epochs=2,
+        batch=2,
+        points=256,
+        val_fraction=0.34,
+        seed=3,
+    )
+    return TrainConfig(**{**base, **kw})
+
+
+@pytest.fixture(scope="module")
+def two_epochs(data_dir, tmp_path_factory):
+    out = tmp_path_factory.mktemp("run_a") / "a.pt"
+    return train(cfg_for(data_dir, out), progress=False)
+
+
+def read_csv(path):
+    with open(path, newline="") as f:
+        return list(csv.DictReader(f))
+
+
+# ---------------------------------------------------------------- crops
+
+
+def test_crop_is_a_nearest_ball_with_aligned_labels(data_dir):
+    scenes = find_scenes([data_dir])
+    ds = SceneCrops(scenes.scenes, points=200, seed=5, augment=False)
+    pts, nrm, lab = boxes_scene(0)
+    for i in range(len(ds)):
+        it = ds[i]
+        xyz = it["xyz"].numpy()
+        assert xyz.shape == (200, 3) and it["labels"].shape == (200,)
+        assert len(np.unique(xyz, axis=0)) == 200  # no repeats: the cloud is larger
+        # labels by construction: 1 exactly on the boxes' top faces (up normal, above ground)
+        top = (it["normals"][:, 2].numpy() > 0.99) & (xyz[:, 2] > 1e-6)
+        np.testing.assert_array_equal(it["labels"].numpy(), top.astype(np.float32))
+    # the crop of scene 0 is the 200 points nearest one of its own points
+    it = ds[0]
+    xyz = it["xyz"].numpy().astype(np.float64)
+    inside = {tuple(p) for p in it["xyz"].numpy()}
+    outside = pts[[tuple(p) not in inside for p in pts]].astype(np.float64)
+    assert len(outside) == len(pts) - 200
+
+    def is_ball_centre(c):
+        return np.linalg.norm(xyz - c, axis=1).max() <= np.linalg.norm(outside - c, axis=1).min()
+
+    assert any(is_ball_centre(c) for c in xyz)
+
+
+def test_crop_reproducible_by_seed_epoch_index(data_dir):
+    scenes = find_scenes([data_dir])
+    a = SceneCrops(scenes.scenes, points=128, seed=1)
+    b = SceneCrops(scenes.scenes, points=128, seed=1)
+    for key in ("xyz", "normals", "labels"):
+        assert torch.equal(a[2][key], b[2][key])
+    b.set_epoch(1)
+    assert not torch.equal(a[2]["xyz"], b[2]["xyz"])
+
+
+def test_augmentation_is_rotation_small_tilt_and_scale(data_dir):
+    scenes = find_scenes([data_dir])
+    plain = SceneCrops(scenes.scenes, points=150, seed=9, augment=False)
+    aug = SceneCrops(scenes.scenes, points=150, seed=9, augment=True)
+    yaws = []
+    for epoch in range(6):
+        plain.set_epoch(epoch)
+        aug.set_epoch(epoch)
+        p, q = plain[1], aug[1]  # same draw: the same centre and points, then augmented
+        x, y = p["xyz"].double().numpy(), q["xyz"].double().numpy()
+        np.testing.assert_array_equal(p["labels"], q["labels"])
+        # rigid up to one uniform scale in [0.9, 1.1]
+        dx = np.linalg.norm(x[1:] - x[0], axis=1)
+        dy = np.linalg.norm(y[1:] - y[0], axis=1)
+        ratio = dy[dx > 1e-3] / dx[dx > 1e-3]
+        assert 0.9 - 1e-5 <= ratio.mean() <= 1.1 + 1e-5
+        np.testing.assert_allclose(ratio, ratio.mean(), rtol=1e-4)
+        # normals rotated by the same rotation, unit, tilted from z by <= 5 degrees
+        n0, n1 = p["normals"].double().numpy(), q["normals"].double().numpy()
+        np.testing.assert_allclose(np.linalg.norm(n1, axis=1), 1.0, atol=1e-5)
+        up = n1[n0[:, 2] > 0.99]
+        assert len(up) and np.all(up[:, 2] >= math.cos(MAX_TILT) - 1e-5)
+        # one rotation maps the scaled, centred points and the normals (Kabsch)
+        cen = (x - x.mean(0)) * ratio.mean()
+        src, dst = np.r_[cen / 0.01, n0], np.r_[(y - y.mean(0)) / 0.01, n1]
+        u, _, vt = np.linalg.svd(src.T @ dst)
+        rmat = (u @ np.diag([1, 1, np.linalg.det(u @ vt)]) @ vt).T
+        np.testing.assert_allclose(src @ rmat.T, dst, atol=1e-3)
+        assert rmat[2, 2] >= math.cos(MAX_TILT) - 1e-6  # its z axis tilted <= 5 degrees
+        yaws.append(math.atan2(rmat[1, 0], rmat[0, 0]))
+    assert np.ptp(yaws) > 0.5  # the yaw varies (uniform over the circle)
+
+
+def test_small_cloud_gives_all_points_repeated(data_dir):
+    scenes = find_scenes([data_dir])
+    ds = SceneCrops(scenes.scenes[:1], points=5000, seed=0, augment=False)
+    n = len(next(boxes_scene(0)))
+    it = ds[0]
+    assert it["xyz"].shape == (5000, 3)
+    assert len(np.unique(it["xyz"].numpy(), axis=0)) == n
+
+
+# ---------------------------------------------------------------- split
+
+
+def test_split_by_scene_is_deterministic_and_disjoint():
+    ids = [f"d/scene_{i:06d}" for i in range(20)]
+    tr, va = split_by_scene(ids, 0.25, seed=4)
+    assert len(va) == 5 and sorted(tr + va) == ids and not set(tr) & set(va)
+    assert split_by_scene(ids[::-1], 0.25, seed=4) == (tr, va)  # order of ids irrelevant
+    assert split_by_scene(ids, 0.25, seed=5)[1] != va
+    assert split_by_scene(ids, 0.0, seed=4) == (ids, [])
+    assert len(split_by_scene(ids[:3], 0.01, seed=0)[1]) == 1  # at least one scene held out
+    with pytest.raises(TrainDataError, match="at least 2"):
+        split_by_scene(ids[:1], 0.2, seed=0)
+
+
+# ---------------------------------------------------------------- training
+
+
+def test_two_epochs_write_csv_curve_and_checkpoint(two_epochs, data_dir):
+    res = two_epochs
+    rows = read_csv(res.metrics_csv)
+    assert [int(r["epoch"]) for r in rows] == [1, 2]
+    assert list(rows[0]) == list(METRIC_FIELDS)
+    # 2 training scenes, batch 2: one step per epoch
+    assert [int(r["step"]) for r in rows] == [1, 2] and res.steps == 2
+    assert all(math.isfinite(float(r["val_mse"])) for r in rows)
+    assert 0.0 <= float(rows[-1]["val_precision"]) <= 1.0
+    with open(res.loss_png, "rb") as f:
+        assert f.read(8) == b"\x89PNG\r\n\x1a\n"
+    ck = load_checkpoint(res.checkpoint, expect_config="small", expect_cup="bellows_15mm")
+    assert ck.training.epoch == 2 and ck.training.step == 2
+    assert ck.depth_model == "ideal"
+    ds = ck.dataset
+    all_ids = [f"{data_dir.name}/{scene_name(s)}" for s in range(3)]
+    assert ds["num_scenes"] == 3 and ds["dirs"] == [str(data_dir)]
+    assert len(ds["val_scenes"]) == 1 and list(res.val_scenes) == ds["val_scenes"]
+    assert sorted(ds["train_scenes"] + ds["val_scenes"]) == all_ids
+    assert not set(ds["train_scenes"]) & set(ds["val_scenes"])
+    # the val split is the one split_by_scene gives for the run's seed and fraction
+    assert split_by_scene(all_ids, 0.34, 3)[1] == ds["val_scenes"]
+
+
+def test_resume_gives_the_uninterrupted_weights(two_epochs, data_dir, tmp_path):
+    out = tmp_path / "b.pt"
+    first = train(cfg_for(data_dir, out, epochs=1), progress=False)
+    assert first.epoch == 1 and len(read_csv(first.metrics_csv)) == 1
+    res = train(cfg_for(data_dir, out, epochs=2, resume=True), progress=False)
+    assert res.resumed_from == 1 and res.epochs_run == 1 and res.steps == 2
+    a = load_checkpoint(two_epochs.checkpoint).model.state_dict()
+    b = load_checkpoint(out).model.state_dict()
+    assert a.keys() == b.keys()
+    for k in a:
+        assert torch.equal(a[k], b[k]), k
+    ra, rb = read_csv(two_epochs.metrics_csv), read_csv(res.metrics_csv)
+    assert [r["epoch"] for r in rb] == ["1", "2"]
+    for x, y in zip(ra, rb, strict=True):
+        assert x["train_loss"] == y["train_loss"] and x["val_mse"] == y["val_mse"]
+    # a different seed is a different run: resuming it with another seed is refused
+    with pytest.raises(ConfigError, match="seed"):
+        train(cfg_for(data_dir, out, epochs=3, resume=True, seed=4), progress=False)
+    # an existing checkpoint is never overwritten without --resume
+    with pytest.raises(ConfigError, match="--resume"):
+        train(cfg_for(data_dir, out), progress=False)
+
+
+# ---------------------------------------------------------------- refusals
+
+
+def test_bad_data_is_refused_clearly(tmp_path):
+    with pytest.raises(TrainDataError, match="--data"):
+        find_scenes([])
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    with pytest.raises(TrainDataError, match="no scene directories"):
+        find_scenes([empty])
+    with pytest.raises(TrainDataError, match="no such folder"):
+        find_scenes([tmp_path / "missing"])
+    unl = tmp_path / "unlabelled"
+    write_fake_scene(unl, 0)
+    bad = write_fake_scene(unl, 1, labels=False)
+    with pytest.raises(TrainDataError, match=r"no labels\.npz") as e:
+        find_scenes([unl])
+    assert str(bad) in str(e.value) and "sim dataset" in str(e.value)
+    mixed = tmp_path / "mixed"
+    write_fake_scene(mixed, 0)
+    write_fake_scene(mixed, 1, cup="bellows_25mm")
+    with pytest.raises(TrainDataError, match="mixed cups"):
+        find_scenes([mixed])
+    with pytest.raises(TrainDataError, match="no labels"):
+        train(cfg_for(unl, tmp_path / "x.pt"), progress=False)
+    assert not (tmp_path / "x.pt").exists()
+    with pytest.raises(ConfigError, match="--config"):
+        cfg_for(unl, tmp_path / "x.pt", config="huge")
+
+
+def test_cli_json_smoke(data_dir, tmp_path):
+    out = tmp_path / "cli.pt"
+    args = ["train", "--data", str(data_dir), "--out", str(out), "--epochs", "1"]
+    args += ["--points", "128", "--batch", "2", "--json"]
+    r = CliRunner().invoke(app, args)
+    assert r.exit_code == 0, r.output
+    doc = json.loads(r.stdout.strip().splitlines()[-1])
+    assert doc["epoch"] == 1 and doc["checkpoint"] == str(out) and out.is_file()
+    assert math.isfinite(doc["last"]["val_mse"])
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    r = CliRunner().invoke(app, ["train", "--data", str(empty), "--out", str(tmp_path / "y.pt")])
+    assert r.exit_code == 2 and "no scene directories" in r.output
