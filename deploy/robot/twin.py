@@ -576,7 +576,9 @@ class SimFetch:
         if hit.distance - back > 0.004:  # the lip is not on the surface yet
             return
         here = np.concatenate([p, self.objects[oid].entity.pose.p, self.objects[oid].entity.pose.q])
-        if self._last_judged is not None:
+        # the reference model costs ~25 ms a verdict: not judged again where nothing moved
+        # (the 960-ray model, 1 ms, judges every step as it always has)
+        if self._last_judged is not None and self.cfg.seal_model == "reference":
             last_oid, last_here = self._last_judged
             if last_oid == oid and np.abs(last_here - here).max() < 2e-4:
                 return  # judged no seal here already: neither the cup nor the object moved
