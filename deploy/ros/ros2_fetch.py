@@ -60,6 +60,10 @@ class RosTimeoutError(SimError):
     """A topic, action server or transform did not answer in time."""
 
 
+class RosAdapterStoppedError(SimError):
+    """The adapter's executor thread has died; nothing is received any more."""
+
+
 class RosConfigError(SimError):
     """The ROS 2 configuration YAML is malformed."""
 
@@ -595,8 +599,29 @@ class Ros2Fetch:
         node.create_subscription(tfm, "/tf_static", lambda m: self._on_tf(m, True), static_qos)
         self._executor = ros["executors"].MultiThreadedExecutor()
         self._executor.add_node(node)
-        self._spin = threading.Thread(target=self._executor.spin, daemon=True)
+        self._spin_error: BaseException | None = None
+        self._closing = False
+        self._spin = threading.Thread(target=self._spin_forever, daemon=True)
         self._spin.start()
+
+    def _spin_forever(self) -> None:
+        # An exception inside rclpy's executor ends the thread; keep it, so that a command
+        # after it says the adapter is dead instead of timing out on an unanswered goal.
+        try:
+            self._executor.spin()
+        except BaseException as e:  # noqa: BLE001 - reported by _check_spinning
+            self._spin_error = e
+
+    def _check_spinning(self) -> None:
+        if not self._spin.is_alive() and not self._closing:
+            e = self._spin_error
+            why = "it returned" if e is None else f"{type(e).__name__}: {e}"
+            raise RosAdapterStoppedError(
+                f"the ROS 2 executor thread of {self.cfg.node_name} has stopped ({why}); "
+                "nothing is received "
+                "any more: close this adapter and make a new one (an entity destroyed while "
+                "spinning does this: destroy clients on a node that is not being spun)"
+            )
 
     # -- callbacks (executor thread): keep raw messages, convert on demand
     def _on_joints(self, msg: Any) -> None:
@@ -677,6 +702,7 @@ class Ros2Fetch:
     # -- Robot protocol
     def joint_positions(self) -> np.ndarray:
         """Current positions of :attr:`joint_names` (rad / m)."""
+        self._check_spinning()
         deadline = time.monotonic() + self.cfg.observe_timeout_s
         while True:
             with self._lock:
@@ -691,6 +717,7 @@ class Ros2Fetch:
         """A fresh colour + registered depth pair (received after this call), with camera
         info, the camera pose from TF at the frame's stamp and the joint state."""
         cfg = self.cfg
+        self._check_spinning()
         with self._lock:
             seen = dict(self._received)
         deadline = time.monotonic() + cfg.observe_timeout_s
@@ -767,6 +794,7 @@ class Ros2Fetch:
 
     def _send(self, client: Any, traj: JointTrajectory) -> ExecResult:
         cfg, names = self.cfg, list(traj.joint_names)
+        self._check_spinning()
         if not client.wait_for_server(timeout_sec=cfg.server_timeout_s):
             raise RosTimeoutError(
                 f"action server for {names} not available within {cfg.server_timeout_s} s: "
@@ -896,6 +924,7 @@ class Ros2Fetch:
     def close(self) -> None:
         """Cancel goals, stop spinning and destroy the node."""
         self.stop()
+        self._closing = True
         self._executor.shutdown(timeout_sec=2.0)
         # a spin thread still inside rcl when the interpreter exits aborts the process
         self._spin.join(timeout=2.0)

@@ -364,12 +364,21 @@ def test_invalid_trajectories_are_refused(robot):
 @pytest.mark.ros
 def test_goal_tolerances_are_checked_when_the_goal_gives_them(robot):
     from control_msgs.action import FollowJointTrajectory
+    import rclpy
     from control_msgs.msg import JointTolerance
     from rclpy.action import ActionClient
+    from rclpy.executors import SingleThreadedExecutor
 
     from deploy.ros import messages as rm
 
-    client = ActionClient(robot._node, FollowJointTrajectory, robot.cfg.arm_action)
+    # its own node and executor: destroying a client on the adapter's node while the adapter
+    # spins it kills the adapter's executor thread (rcl: "action client pointer is invalid")
+    helper = rclpy.create_node("test_tolerance_client")
+    client = ActionClient(helper, FollowJointTrajectory, robot.cfg.arm_action)
+    executor = SingleThreadedExecutor()
+    executor.add_node(helper)
+    spinner = threading.Thread(target=executor.spin, daemon=True)
+    spinner.start()
     try:
         assert client.wait_for_server(timeout_sec=5.0)
 
@@ -395,7 +404,33 @@ def test_goal_tolerances_are_checked_when_the_goal_gives_them(robot):
         assert "from its goal (tolerance 0.0000)" in why
         assert run(0.05) == (FollowJointTrajectory.Result.SUCCESSFUL, "")
     finally:
+        executor.shutdown(timeout_sec=2.0)
+        spinner.join(timeout=2.0)
         client.destroy()
+        helper.destroy_node()
+
+
+@pytest.mark.ros
+def test_a_dead_executor_thread_is_named_not_a_goal_timeout(node, ros_env):
+    from deploy.robot.workspace import Workspace
+    from deploy.ros.ros2_fetch import RosAdapterStoppedError, Ros2Fetch, load_ros2_config
+
+    cfg = replace(load_ros2_config(), node_name="test_second_adapter", server_timeout_s=5.0)
+    second = Ros2Fetch(cfg, workspace=Workspace.from_dict(node.info["workspace"]))
+    try:
+        q = second.joint_positions()
+        traj = _move(second, "shoulder_pan_joint", 0.05)
+        second._executor.shutdown(timeout_sec=2.0)  # what an exception in rclpy's spin does
+        second._spin.join(timeout=5.0)
+        t0 = time.monotonic()
+        with pytest.raises(RosAdapterStoppedError, match="executor thread .* has stopped"):
+            second._send(second._arm, traj)
+        assert time.monotonic() - t0 < 2.0  # at once, not after the goal timeout
+        with pytest.raises(RosAdapterStoppedError):
+            second.joint_positions()
+        assert q.shape == (len(second.joint_names),)
+    finally:
+        second.close()
 
 
 @pytest.mark.ros
