@@ -54,11 +54,12 @@ def check_run(
     video: Path | None,
     cup_name: str,
     overwrite: bool = False,
+    checkpoint: str | None = None,
 ):
     """Every check of a pick run that needs no scene, before anything is built or opened
     (so a refused run leaves an existing log and video untouched): the cup spec, or
     :class:`SimError` naming the option that is wrong."""
-    from policy.policies import POLICIES
+    from policy.policies import POLICIES, PointNetPolicy, get_policy
     from policy.segmentation.prompt import parse_prompt
     from sim.files import check_output_file
     from sim.suction.cup import load_cup
@@ -92,6 +93,9 @@ def check_run(
         cup = load_cup(cup_name)
     except SimError as e:
         raise ConfigError(f"--cup {cup_name}: {e}") from None
+    pol = get_policy(policy, checkpoint=checkpoint)
+    if isinstance(pol, PointNetPolicy):
+        pol.scorer(cup)  # a missing, corrupt or other cup's checkpoint: refused here
     if log_path is not None:
         check_output_file(log_path, "--log", overwrite)
     if video is not None:
@@ -101,6 +105,28 @@ def check_run(
         if log_path is not None and video.absolute() == log_path.absolute():
             raise ConfigError(f"--video and --log name the same file {video}; give two names")
     return cup
+
+
+def _checkpoint_record(policy: str, checkpoint: str | None) -> dict | str:
+    """What the run log says of the policy's network: none, or the checkpoint's file,
+    config, cup, depth model, epochs and training scenes."""
+    if policy != "pointnet":
+        return f"none ({policy} policy has no network)"
+    from policy.pointnet.checkpoint import load_checkpoint
+    from policy.pointnet.infer import SHIPPED_CHECKPOINT
+
+    path = SHIPPED_CHECKPOINT if checkpoint is None else Path(checkpoint)
+    ck = load_checkpoint(path)
+    return dict(
+        path=str(path),
+        shipped=checkpoint is None,
+        config=ck.config.name,
+        cup=ck.cup.name,
+        depth_model=ck.depth_model,
+        epochs=ck.training.epoch,
+        scenes=ck.dataset.get("num_scenes"),
+        package_version=ck.package_version,
+    )
 
 
 def choose_robot(kind: str, ros_config: Path | None = None) -> tuple[str, str]:
@@ -195,6 +221,7 @@ def run_picks(
     ros_config: Path | None = None,
     workspace: Path | None = None,
     calibration: str | None = None,
+    checkpoint: str | None = None,
 ) -> dict:
     """The body of ``pick-all`` / ``pick``: returns the run summary.
 
@@ -241,6 +268,7 @@ def run_picks(
         video=video,
         cup_name=cup_name,
         overwrite=overwrite,
+        checkpoint=checkpoint,
     )
     from deploy.robot.fetch_model import FETCH
 
@@ -288,6 +316,7 @@ def run_picks(
             raise
     cfg = PickConfig(
         policy=policy,
+        checkpoint=checkpoint,
         prompt=prompt,
         max_attempts=max_attempts,
         search=search,
@@ -308,7 +337,7 @@ def run_picks(
         run=run.to_dict(),  # the whole run: deploy replay rebuilds it from this
         robot=robot_kind,
         policy=policy,
-        policy_checkpoint="none (analytic policy)",
+        policy_checkpoint=_checkpoint_record(policy, checkpoint),
         prompt=prompt,
         **robot_meta,
         workspace=robot.workspace.to_dict(),
@@ -424,7 +453,8 @@ _ROBOT_HELP = (
 )
 _ROS_CONFIG_HELP = "ROS 2 interface names and timeouts (YAML over deploy/assets/ros2_fetch.yaml)."
 _WORKSPACE_HELP = "Where the table is for a real robot (default deploy/assets/workspace.yaml)."
-_POLICY_HELP = "analytic | baseline | dexnet."
+_POLICY_HELP = "analytic | baseline | dexnet | pointnet (the learned one)."
+_CHECKPOINT_HELP = "pointnet's network (default: the shipped checkpoint)."
 _LEVEL_HELP = "Object level 1, 2, 3 or mix (2, 3, mix: in a bin)."
 _ATTEMPTS_HELP = "Attempt budget (default: 2 x objects + 3; 0: no attempt, nothing moves)."
 _GIVE_UP_HELP = "Leave an object after this many failed grasps on it (0: never)."
@@ -473,6 +503,7 @@ def _pick_cli(name: str, search: bool, prompt_option, doc: str) -> None:
         ros_config: Path = typer.Option(None, help=_ROS_CONFIG_HELP),
         workspace: Path = typer.Option(None, help=_WORKSPACE_HELP),
         policy: str = typer.Option("analytic", help=_POLICY_HELP),
+        checkpoint: Path = typer.Option(None, help=_CHECKPOINT_HELP),
         segmenter: str = typer.Option(None, help=_SEGMENTER_HELP),
         weights: str = typer.Option(None, help=_WEIGHTS_HELP),
         scene: int = typer.Option(0, min=0, help="Twin scene seed."),
@@ -502,6 +533,7 @@ def _pick_cli(name: str, search: bool, prompt_option, doc: str) -> None:
             ros_config=ros_config,
             workspace=workspace,
             policy=policy,
+            checkpoint=None if checkpoint is None else str(checkpoint),
             segmenter=segmenter,
             weights=weights,
             seed=scene,

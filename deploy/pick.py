@@ -53,6 +53,7 @@ log = logging.getLogger(__name__)
 @dataclass(frozen=True)
 class PickConfig:
     policy: str = "analytic"
+    checkpoint: str | None = None  #: pointnet's network (None: the shipped checkpoint)
     prompt: str = "all objects"
     max_attempts: int | None = None  #: None: 2 x objects + 3; 0: no attempt (nothing moves)
     top_k: int = 40  #: ranked grasps tried for planning before giving up on an observation
@@ -231,7 +232,7 @@ def pick_all(
     t_run = time.perf_counter()
     parse_prompt(cfg.prompt)  # a prompt that names nothing is refused before any motion
     segmenter = segmenter or get_segmenter(SegmenterConfig("geometric"))
-    policy = get_policy(cfg.policy)
+    policy = get_policy(cfg.policy, checkpoint=cfg.checkpoint)
     planner = make_planner(robot.workspace, cup, cfg.plan, robot.description)
     crop = robot.workspace.crop
     max_attempts = cfg.max_attempts

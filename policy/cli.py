@@ -50,7 +50,11 @@ def _load_cup(cup: str):
 @app.command(name="predict")
 def predict_cmd(
     cloud: Path = typer.Option(..., help="A scene directory, or a cloud .npz / .ply / .pcd (m)."),
-    policy: str = typer.Option("analytic", help="analytic | baseline | dexnet."),
+    policy: str = typer.Option("analytic", help="analytic | baseline | dexnet | pointnet."),
+    checkpoint: Path = typer.Option(
+        None, help="pointnet's network (default: the shipped checkpoint)."
+    ),
+    device: str = typer.Option("auto", help="pointnet's device: auto | cpu | cuda."),
     top: int = typer.Option(10, min=1, help="Grasps to print (>= 1)."),
     view: int = typer.Option(0, min=0, help="Saved view of a scene directory (single view)."),
     fused: bool = typer.Option(False, "--fused", help="Use a scene's fused cloud instead."),
@@ -80,18 +84,24 @@ def predict_cmd(
     _setup_logging()
     from policy.layer import LayerConfig, predict
     from policy.observation import load_observation
-    from policy.policies import check_policy_names, get_policy
-    from policy.show import draw_prediction, picture_path
+    from policy.policies import PointNetPolicy, check_policy_names, get_policy
+    from policy.show import draw_affordance, draw_prediction, picture_path
 
     try:
         # every option and output is checked before the cloud is read
-        pol = get_policy(check_policy_names([policy], "--policy")[0])
+        name = check_policy_names([policy], "--policy")[0]
+        extra = dict(device=device) if name == "pointnet" else {}
+        pol = get_policy(name, checkpoint=checkpoint, **extra)
         cup_spec = _load_cup(cup)
+        if isinstance(pol, PointNetPolicy):
+            pol.scorer(cup_spec)  # a missing or mismatched checkpoint: before any reading
         layer = LayerConfig(per_object=per_object)
-        picture = None
+        picture = affordance_picture = None
         if out is not None:
             stem = cloud.name if cloud.is_dir() else cloud.stem
             picture = picture_path(out, f"{stem}{'_fused' if fused else ''}_{policy}")
+            if isinstance(pol, PointNetPolicy):
+                affordance_picture = picture.with_name(f"{picture.stem}_affordance{picture.suffix}")
         masks = None
         if cloud.is_dir() and not fused:
             from policy.segmentation import SegmenterConfig
@@ -105,6 +115,9 @@ def predict_cmd(
         res["dropped_nonfinite"] = obs.dropped_nonfinite
         if picture is not None:
             res["picture"] = str(draw_prediction(obs, pred, picture, top))
+        if affordance_picture is not None:
+            scores = pol.affordance(obs, cup_spec)
+            res["affordance_picture"] = str(draw_affordance(obs, scores, affordance_picture))
     except SimError as e:
         _fail(e)
     if as_json:
@@ -128,6 +141,8 @@ def predict_cmd(
         typer.echo("* best grasp of its object")
         if picture is not None:
             typer.echo(f"picture: {res['picture']}")
+        if affordance_picture is not None:
+            typer.echo(f"affordance map: {res['affordance_picture']}")
     if res["no_grasps_reason"] is not None:
         typer.secho(f"no grasps: {res['no_grasps_reason']}", fg="yellow", err=True)
         raise typer.Exit(1)
@@ -234,7 +249,12 @@ def eval_cmd(
     data: list[str] = typer.Option(
         ..., help="Scene folder(s) to evaluate; NAME=DIR labels a set (e.g. novel=runs/novel)."
     ),
-    policies: str = typer.Option("analytic,baseline,dexnet", help="Comma-separated policies."),
+    policies: str = typer.Option(
+        "analytic,baseline,dexnet", help="Comma-separated policies (and pointnet)."
+    ),
+    checkpoint: Path = typer.Option(
+        None, help="pointnet's network (default: the shipped checkpoint)."
+    ),
     views: str = typer.Option("single", help="single (saved views) | fused."),
     max_views: int = typer.Option(1, min=1, help="Saved views per scene in single-view mode."),
     min_score: float = typer.Option(
@@ -266,6 +286,7 @@ def eval_cmd(
             max_views=max_views,
             min_score=min_score,
             dynamics=dynamics,
+            checkpoint=None if checkpoint is None else str(checkpoint),
         )
         sets = _parse_sets(data)
         cup_spec = _load_cup(cup)

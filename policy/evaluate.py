@@ -31,7 +31,7 @@ import numpy as np
 
 from policy.layer import LayerConfig, predict
 from policy.observation import observation_from_scene, reading
-from policy.policies import check_policy_names, get_policy
+from policy.policies import PointNetPolicy, check_policy_names, get_policy
 from sim.errors import ConfigError, SceneDirError, SimError
 from sim.files import atomic_open
 from sim.grasp import Grasps
@@ -56,11 +56,17 @@ class EvalConfig:
     dynamics: bool = True  #: include the lift in the oracle (Q = collision x seal x dynamics)
     layer: LayerConfig = field(default_factory=LayerConfig)
     lift: LiftConfig = field(default_factory=LiftConfig)
+    checkpoint: str | None = None  #: pointnet's network (None: the shipped checkpoint)
 
     def __post_init__(self):
         object.__setattr__(
             self, "policies", check_policy_names(self.policies, "policies (--policies)")
         )
+        if self.checkpoint is not None and "pointnet" not in self.policies:
+            raise ConfigError(
+                f"--checkpoint {self.checkpoint}: no pointnet among the policies "
+                f"({', '.join(self.policies)}); add pointnet to --policies or drop --checkpoint"
+            )
         if self.views not in ("single", "fused"):
             raise ConfigError(f"views (--views) must be 'single' or 'fused', not '{self.views}'")
         if not self.max_views >= 1:
@@ -140,7 +146,13 @@ def evaluate(
     Scenes and frames that cannot be read are skipped (``skipped``: ``[{path, error}]``,
     each warned about); :class:`NothingEvaluatedError` when no frame is left."""
     cup = cup or load_cup()
-    policies = {name: get_policy(name) for name in cfg.policies}
+    policies = {
+        name: get_policy(name, checkpoint=cfg.checkpoint if name == "pointnet" else None)
+        for name in cfg.policies
+    }
+    for pol in policies.values():
+        if isinstance(pol, PointNetPolicy):
+            pol.scorer(cup)  # a missing or mismatched checkpoint fails before any scene is read
     # every candidate is scored and ranked; the cut to min_score is made per frame, which
     # keeps the same grasps in the same order (suppression only by better ones) and shows
     # the frames where every candidate scored 0

@@ -1,5 +1,6 @@
-"""Policies that need no training: analytic (the dataset pipeline as a model-based strategy),
-the paper's normal-variance baseline, and Dex-Net 3.0's seal + wrench model.
+"""The policies: three that need no training, analytic (the dataset pipeline as a
+model-based strategy), the paper's normal-variance baseline and Dex-Net 3.0's seal + wrench
+model, and the learned one, Sim-Suction-PointNet (torch is imported only when it runs).
 
 Each supplies only the score stage of :mod:`policy.layer`."""
 
@@ -193,7 +194,54 @@ class DexNetPolicy:
         return np.where(ok, 0.5 + 0.4 * p + 0.1 * quality, 0.0)
 
 
-POLICIES = {"analytic": AnalyticPolicy, "baseline": BaselinePolicy, "dexnet": DexNetPolicy}
+@dataclass
+class PointNetPolicy:
+    """Sim-Suction-PointNet: the learned point-wise affordance. Each candidate scores the
+    network's output at its point, run on the observed cloud in the crops it was trained
+    on (:mod:`policy.pointnet.infer`); the layer's poses, margins and ranking are shared
+    with the other policies. ``checkpoint`` None is the shipped one
+    (:data:`policy.pointnet.infer.SHIPPED_CHECKPOINT`). The checkpoint is loaded on first
+    use and must be trained for the cup the layer runs with."""
+
+    name: str = "pointnet"
+    checkpoint: str | None = None
+    device: str = "auto"  #: ``auto``, ``cpu`` or ``cuda``
+    batch: int = 4  #: crops per forward pass
+    _scorer: object | None = field(default=None, init=False, repr=False, compare=False)
+
+    def scorer(self, cup: CupSpec | None = None):
+        """The loaded network (:class:`policy.pointnet.infer.PointNetScorer`), checked
+        against ``cup`` when given."""
+        from policy.pointnet.infer import SHIPPED_CHECKPOINT, InferenceConfig, PointNetScorer
+
+        if self._scorer is None or (cup is not None and self._scorer.checkpoint.cup != cup):
+            path = SHIPPED_CHECKPOINT if self.checkpoint is None else self.checkpoint
+            if self.checkpoint is None and not SHIPPED_CHECKPOINT.is_file():
+                from policy.pointnet.checkpoint import CheckpointNotFoundError
+
+                raise CheckpointNotFoundError(
+                    f"pointnet: the shipped checkpoint {SHIPPED_CHECKPOINT} is missing from "
+                    "this installation; train one with `policy train` and pass it with "
+                    "--checkpoint FILE"
+                )
+            cfg = InferenceConfig(batch=self.batch, device=self.device)
+            self._scorer = PointNetScorer(path, cup=cup, cfg=cfg)
+        return self._scorer
+
+    def affordance(self, obs: Observation, cup: CupSpec | None = None) -> np.ndarray:
+        """(N,) score of every observed point: the affordance map."""
+        return self.scorer(cup).score_points(obs.points, obs.normals)
+
+    def score(self, obs: Observation, cand: Candidates, cup: CupSpec) -> np.ndarray:
+        return self.scorer(cup).score_points(obs.points, obs.normals, cand.index)
+
+
+POLICIES = {
+    "analytic": AnalyticPolicy,
+    "baseline": BaselinePolicy,
+    "dexnet": DexNetPolicy,
+    "pointnet": PointNetPolicy,
+}
 
 
 class UnknownPolicyError(ConfigError, KeyError):
@@ -202,10 +250,19 @@ class UnknownPolicyError(ConfigError, KeyError):
     __str__ = Exception.__str__  # KeyError's would quote the message
 
 
-def get_policy(name: str, **kw):
-    """A policy by name (``analytic``, ``baseline``, ``dexnet``)."""
+def get_policy(name: str, checkpoint: str | None = None, **kw):
+    """A policy by name (``analytic``, ``baseline``, ``dexnet``, ``pointnet``).
+    ``checkpoint`` is the network of ``pointnet`` (None: the shipped one); the other
+    policies have no weights and refuse one."""
     if name not in POLICIES:
         raise UnknownPolicyError(f"unknown policy '{name}': choose one of {', '.join(POLICIES)}")
+    if checkpoint is not None:
+        if name != "pointnet":
+            raise ConfigError(
+                f"--checkpoint {checkpoint}: policy {name!r} has no network; a checkpoint is "
+                "for --policy pointnet"
+            )
+        kw["checkpoint"] = str(checkpoint)
     return POLICIES[name](**kw)
 
 

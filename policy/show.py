@@ -88,3 +88,55 @@ def draw_prediction(obs: Observation, pred: Prediction, out: str | Path, top: in
     finally:
         plt.close(fig)
     return out
+
+
+def draw_affordance(obs: Observation, scores: np.ndarray, out: str | Path) -> Path:
+    """The point-wise affordance map: every observed point coloured by its score (viridis,
+    0 to 1) over the camera image's pixels, or top-down without an image; written
+    atomically to ``out`` (its suffix picks the format). Returns the path written."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    out = Path(out)
+    fmt = FORMATS.get(out.suffix.lower())
+    if fmt is None:
+        raise ConfigError(f"{out}: unknown picture format '{out.suffix}'; use {', '.join(FORMATS)}")
+    scores = np.asarray(scores, np.float64)
+    if scores.shape != (len(obs),):
+        raise ConfigError(f"affordance: {scores.shape} scores for {len(obs)} points")
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig, ax = plt.subplots(figsize=(8, 6))
+    v = obs.view
+    order = np.argsort(scores)  # high scores drawn last, on top
+    if v is not None and getattr(v, "rgb", None) is not None:
+        ax.imshow(np.asarray(v.rgb).mean(axis=2), cmap="gray", vmin=0, vmax=255)
+        w2c = np.linalg.inv(v.cam_to_world)
+        pc = obs.points @ w2c[:3, :3].T + w2c[:3, 3]
+        uv = pc[:, :2] / pc[:, 2:3] * [v.K[0, 0], v.K[1, 1]] + [v.K[0, 2], v.K[1, 2]]
+        ax.axis("off")
+    else:
+        uv = obs.points[:, :2]
+        ax.set_aspect("equal")
+        ax.set_xlabel("x (m)")
+        ax.set_ylabel("y (m)")
+    sc = ax.scatter(
+        uv[order, 0],
+        uv[order, 1],
+        c=scores[order],
+        s=1.0,
+        cmap="viridis",
+        vmin=0,
+        vmax=1,
+        linewidths=0,
+    )
+    fig.colorbar(sc, ax=ax, fraction=0.04, label="predicted suction score")
+    ax.set_title(f"affordance of {len(obs)} points (mean {scores.mean():.2f})")
+    fig.tight_layout()
+    try:
+        with atomic_open(out, "wb") as f:
+            fig.savefig(f, format=fmt, dpi=110)
+    finally:
+        plt.close(fig)
+    return out

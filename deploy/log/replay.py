@@ -56,7 +56,8 @@ def replay_log(path, execute: bool = False, top: int = 5) -> dict:
         raise TrialLogError(f"{path}: the run metadata's cup is unusable: {e}") from None
     policy_name = meta.get("policy", "analytic")
     try:
-        policy = get_policy(policy_name)
+        checkpoint = ((meta.get("run") or {}).get("pick") or {}).get("checkpoint")
+        policy = get_policy(policy_name, checkpoint=checkpoint)
     except KeyError as e:
         raise TrialLogError(f"{path}: {e.args[0]} (logged as the run's policy)") from None
     twin = None

@@ -363,8 +363,8 @@ def test_invalid_trajectories_are_refused(robot):
 
 @pytest.mark.ros
 def test_goal_tolerances_are_checked_when_the_goal_gives_them(robot):
-    from control_msgs.action import FollowJointTrajectory
     import rclpy
+    from control_msgs.action import FollowJointTrajectory
     from control_msgs.msg import JointTolerance
     from rclpy.action import ActionClient
     from rclpy.executors import SingleThreadedExecutor
@@ -413,7 +413,7 @@ def test_goal_tolerances_are_checked_when_the_goal_gives_them(robot):
 @pytest.mark.ros
 def test_a_dead_executor_thread_is_named_not_a_goal_timeout(node, ros_env):
     from deploy.robot.workspace import Workspace
-    from deploy.ros.ros2_fetch import RosAdapterStoppedError, Ros2Fetch, load_ros2_config
+    from deploy.ros.ros2_fetch import Ros2Fetch, RosAdapterStoppedError, load_ros2_config
 
     cfg = replace(load_ros2_config(), node_name="test_second_adapter", server_timeout_s=5.0)
     second = Ros2Fetch(cfg, workspace=Workspace.from_dict(node.info["workspace"]))
