@@ -64,9 +64,9 @@ def test_crop_cover_reads_every_target_from_a_crop_that_holds_it_inwardly():
     cover = crop_cover(pts, targets, k, interior)
     tree = cKDTree(pts)
     assert len(cover.crops) > 1
-    for c, crop in enumerate(cover.crops):
+    for crop in cover.crops:
         # each crop is the K nearest points of its centre (its first point)
-        d, idx = tree.query(pts[crop[0]], k=k)
+        _, idx = tree.query(pts[crop[0]], k=k)
         assert set(idx) == set(crop)
     for t, target in enumerate(targets):
         crop = cover.crops[cover.crop_of[t]]
