@@ -27,6 +27,7 @@ import math
 from dataclasses import asdict, dataclass
 
 import torch
+import torch.distributed as dist
 from torch import nn
 from torch.nn import functional as F
 
@@ -217,10 +218,60 @@ def set_bn_momentum(model: nn.Module, momentum: float) -> None:
             mod.momentum = momentum
 
 
+class _AllReduceSum(torch.autograd.Function):
+    """Sum over the processes; its gradient is the sum of theirs (what each process's
+    loss owes to every process's contribution)."""
+
+    @staticmethod
+    def forward(ctx, x: torch.Tensor) -> torch.Tensor:
+        y = x.clone(memory_format=torch.contiguous_format)
+        dist.all_reduce(y)
+        return y
+
+    @staticmethod
+    def backward(ctx, g: torch.Tensor) -> torch.Tensor:
+        g = g.clone(memory_format=torch.contiguous_format)
+        dist.all_reduce(g)
+        return g
+
+
+class GlobalBatchNorm1d(nn.BatchNorm1d):
+    """BatchNorm1d whose training statistics span every process of a distributed run, so
+    that N processes on shards of a batch normalise as one process on the whole batch.
+    Written here because torch's SyncBatchNorm runs only on GPUs and training must also
+    scale over CPU processes (gloo); the mean and the variance are each one autograd-aware
+    all-reduce of sums. In one process, or in eval mode, it is exactly BatchNorm1d (same
+    parameters and state dict)."""
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        if not (self.training and dist.is_available() and dist.is_initialized()):
+            return super().forward(x)
+        if dist.get_world_size() == 1:
+            return super().forward(x)
+        all_reduce = _AllReduceSum.apply
+        c = x.shape[1]
+        n_local = torch.full((1,), float(x.shape[0]), dtype=x.dtype, device=x.device)
+        packed = all_reduce(torch.cat([x.sum(0), n_local]))
+        n = packed[c]
+        mean = packed[:c] / n
+        var = all_reduce(((x - mean) ** 2).sum(0)) / n  # two passes: no cancellation
+        with torch.no_grad():
+            self.num_batches_tracked += 1
+            m = (
+                self.momentum
+                if self.momentum is not None
+                else 1.0 / float(self.num_batches_tracked)
+            )
+            unbiased = var * (n / torch.clamp(n - 1, min=1.0))
+            self.running_mean.mul_(1 - m).add_(m * mean)
+            self.running_var.mul_(1 - m).add_(m * unbiased)
+        return (x - mean) * torch.rsqrt(var + self.eps) * self.weight + self.bias
+
+
 def _mlp(widths: tuple[int, ...], c_in: int) -> nn.ModuleList:
     layers = []
     for w in widths:
-        bn = nn.BatchNorm1d(w, momentum=BN_MOMENTUM)
+        bn = GlobalBatchNorm1d(w, momentum=BN_MOMENTUM)
         layers.append(nn.ModuleDict(dict(linear=nn.Linear(c_in, w, bias=False), bn=bn)))
         c_in = w
     return nn.ModuleList(layers)

@@ -5,7 +5,8 @@ of the BatchNorm momentum (PointNet++: 0.5 halving towards 0.01), validation on 
 held-out scenes each epoch, and after each epoch: a row of the metrics CSV (flushed), the
 loss-curve PNG and the checkpoint (atomic), all next to each other. Every random draw
 (crops, augmentation, batch order, dropout) is a function of (seed, epoch), so a run
-resumed from its checkpoint gives the weights an uninterrupted run gives.
+resumed from its checkpoint gives the weights an uninterrupted run gives. Started by
+``torchrun`` it trains data-parallel over the processes (:mod:`policy.pointnet.distributed`).
 """
 
 from __future__ import annotations
@@ -20,6 +21,7 @@ from pathlib import Path
 
 import numpy as np
 import torch
+import torch.distributed as dist
 
 from policy.pointnet.checkpoint import (
     CheckpointError,
@@ -28,6 +30,7 @@ from policy.pointnet.checkpoint import (
     save_checkpoint,
 )
 from policy.pointnet.data import SceneCrops, SceneSet, find_scenes, split_by_scene
+from policy.pointnet.distributed import DistContext, barrier, context_from_env
 from policy.pointnet.model import CONFIGS, build_model, score_loss, set_bn_momentum
 from sim.errors import ConfigError
 from sim.files import atomic_write_bytes, check_output_dir
@@ -182,6 +185,15 @@ def _cpu(obj):
     return obj
 
 
+def _global_mean(ctx: DistContext, value: torch.Tensor) -> float:
+    """The mean of ``value`` over the processes (itself in a single-process run)."""
+    if not ctx.enabled:
+        return float(value)
+    t = value.detach().to(torch.float64).cpu().reshape(1)
+    dist.all_reduce(t)
+    return float(t) / ctx.world
+
+
 def _seed_of(*key: int) -> int:
     return int(np.random.default_rng(list(key)).integers(2**62))
 
@@ -322,7 +334,15 @@ def train(cfg: TrainConfig, progress: bool = True) -> TrainSummary:
     checkpoint is refused unless resuming) and, when resuming, that the checkpoint's run
     had the same settings and scenes. Raises :class:`ConfigError` (or a subclass) for those.
     """
+    ctx = context_from_env(cfg.device)
+    if cfg.batch % ctx.world:
+        raise ConfigError(
+            f"--batch {cfg.batch}: split over {ctx.world} processes it must be a multiple of "
+            f"{ctx.world} (each process takes an equal share of every batch)"
+        )
     device = _device(cfg.device)
+    if device.type == "cuda" and ctx.enabled:
+        device = torch.device("cuda", ctx.local_rank)
     out = Path(cfg.out)
     if out.is_dir():
         raise ConfigError(f"--out {out}: is a folder; give a checkpoint file name (run.pt)")
@@ -360,12 +380,17 @@ def train(cfg: TrainConfig, progress: bool = True) -> TrainSummary:
         opt.load_state_dict(ck.training.optimizer)
         start, step, resumed_from = ck.training.epoch, ck.training.step, ck.training.epoch
     csv_path, png_path = cfg.metrics_path, cfg.curve_path
-    _write_rows(csv_path, _read_rows(csv_path, upto=start) if cfg.resume else [])
+    if ctx.main:
+        _write_rows(csv_path, _read_rows(csv_path, upto=start) if cfg.resume else [])
+    net = model
+    if ctx.enabled:
+        ids = [device.index] if device.type == "cuda" else None
+        net = torch.nn.parallel.DistributedDataParallel(model, device_ids=ids)
 
     n_batches = math.ceil(len(train_ds) / cfg.batch)
     last = None
     devices = [device.index or 0] if device.type == "cuda" else []
-    with torch.random.fork_rng(devices=devices), _progress(progress) as bar:
+    with torch.random.fork_rng(devices=devices), _progress(progress and ctx.main) as bar:
         task = bar.add_task("train", total=(max(cfg.epochs - start, 0)) * n_batches)
         for epoch in range(start, cfg.epochs):
             t0 = time.perf_counter()
@@ -375,25 +400,31 @@ def train(cfg: TrainConfig, progress: bool = True) -> TrainSummary:
             set_bn_momentum(model, bn)
             train_ds.set_epoch(epoch)
             order = np.random.default_rng([cfg.seed, 11, epoch]).permutation(len(train_ds))
-            torch.manual_seed(_seed_of(cfg.seed, 13, epoch))  # dropout
-            model.train()
+            order = order[: len(order) - len(order) % ctx.world]  # equal shares
+            # dropout; one process keeps the seed of a single-process run
+            key = (cfg.seed, 13, epoch) if not ctx.enabled else (cfg.seed, 13, epoch, ctx.rank)
+            torch.manual_seed(_seed_of(*key))
+            net.train()
             total, count = 0.0, 0
             for b0 in range(0, len(order), cfg.batch):
-                b = train_ds.batch(order[b0 : b0 + cfg.batch])
-                scores = model(b["xyz"].to(device), b["normals"].to(device))
+                b = train_ds.batch(ctx.shard(order[b0 : b0 + cfg.batch]))
+                scores = net(b["xyz"].to(device), b["normals"].to(device))
                 loss = score_loss(scores, b["labels"].to(device))
                 opt.zero_grad(set_to_none=True)
                 loss.backward()
                 opt.step()
                 step += 1
-                n = len(b["xyz"])
-                total += float(loss.detach()) * n
+                n = len(b["xyz"]) * ctx.world
+                total += _global_mean(ctx, loss.detach()) * n
                 count += n
                 bar.update(
                     task,
                     advance=1,
                     description=f"epoch {epoch + 1}/{cfg.epochs} loss {total / count:.4f}",
                 )
+            if not ctx.main:  # rank 0 validates and writes; the others wait for it
+                barrier(ctx)
+                continue
             val_mse, val_prec = _evaluate(model, val_ds, cfg, device)
             last = EpochMetrics(
                 epoch + 1,
@@ -417,7 +448,8 @@ def train(cfg: TrainConfig, progress: bool = True) -> TrainSummary:
                 dataset=record,
                 training=TrainingState(epoch + 1, step, _cpu(opt.state_dict())),
             )
-    if cfg.epochs <= start and not png_path.exists() and csv_path.is_file():
+            barrier(ctx)
+    if ctx.main and cfg.epochs <= start and not png_path.exists() and csv_path.is_file():
         plot_curve(csv_path, png_path)
     return TrainSummary(
         checkpoint=str(out),

@@ -313,3 +313,99 @@ def test_cli_json_smoke(data_dir, tmp_path):
     empty.mkdir()
     r = CliRunner().invoke(app, ["train", "--data", str(empty), "--out", str(tmp_path / "y.pt")])
     assert r.exit_code == 2 and "no scene directories" in r.output
+
+
+# ---------------------------------------------------------------- several processes
+
+DDP_STEP = r"""
+import sys
+import numpy as np
+import torch
+import torch.distributed as dist
+from dataclasses import replace
+from policy.pointnet import SMALL, build_model, score_loss
+from policy.pointnet.distributed import context_from_env
+
+torch.set_num_threads(1)
+ctx = context_from_env("cpu")
+batch = torch.load(sys.argv[1])
+cfg = replace(SMALL, name="nodrop", dropout=0.0)
+model = build_model(cfg, seed=5).double().train()
+net = torch.nn.parallel.DistributedDataParallel(model)
+mine = list(range(ctx.rank, len(batch["xyz"]), ctx.world))
+loss = score_loss(net(batch["xyz"][mine], batch["normals"][mine]), batch["labels"][mine])
+loss.backward()
+if ctx.rank == 0:
+    grads = {k: p.grad for k, p in model.named_parameters()}
+    stats = {k: v for k, v in model.state_dict().items() if "running" in k}
+    torch.save(dict(grads=grads, stats=stats), sys.argv[2])
+dist.destroy_process_group()
+"""
+
+
+def _torchrun(tmp_path, *args, timeout=600):
+    import os
+    import subprocess
+    import sys
+
+    env = {**os.environ, "OMP_NUM_THREADS": "1", "PYTHONWARNINGS": "ignore"}
+    cmd = [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc-per-node", "2"]
+    return subprocess.run(
+        [*cmd, *map(str, args)],
+        cwd=tmp_path,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+    )
+
+
+def test_two_process_step_gives_the_one_process_gradient(data_dir, tmp_path):
+    from dataclasses import replace
+
+    from policy.pointnet import SMALL, build_model, score_loss
+
+    scenes = find_scenes([data_dir])
+    batch = SceneCrops(list(scenes.scenes), points=256, seed=1).batch([0, 1, 2, 1])
+    # float64: in float32 the rounding of a sum split over processes (1e-5 after a BN)
+    # can flip a near-tie of a max-pool, which routes a gradient elsewhere
+    batch = {k: v.double() if v.is_floating_point() else v for k, v in batch.items()}
+    torch.save(batch, tmp_path / "batch.pt")
+    (tmp_path / "step.py").write_text(DDP_STEP)
+    r = _torchrun(tmp_path, tmp_path / "step.py", tmp_path / "batch.pt", tmp_path / "ddp.pt")
+    assert r.returncode == 0, r.stderr[-3000:]
+    ddp = torch.load(tmp_path / "ddp.pt")
+    cfg = replace(SMALL, name="nodrop", dropout=0.0)
+    model = build_model(cfg, seed=5).double().train()
+    score_loss(model(batch["xyz"], batch["normals"]), batch["labels"]).backward()
+    for k, p in model.named_parameters():
+        torch.testing.assert_close(ddp["grads"][k], p.grad, rtol=1e-7, atol=1e-10, msg=k)
+    for k, v in model.state_dict().items():
+        if "running" in k:  # BatchNorm saw the whole batch, not a shard of it
+            torch.testing.assert_close(ddp["stats"][k], v, rtol=1e-7, atol=1e-10, msg=k)
+    # and a shard alone gives another gradient: the comparison can fail
+    other = build_model(cfg, seed=5).double().train()
+    score_loss(other(batch["xyz"][::2], batch["normals"][::2]), batch["labels"][::2]).backward()
+    assert not all(
+        torch.allclose(a.grad, b.grad, rtol=1e-7, atol=1e-10)
+        for a, b in zip(other.parameters(), model.parameters(), strict=True)
+    )
+
+
+def test_policy_train_runs_under_torchrun(data_dir, tmp_path):
+    import shutil
+    import sys
+    from pathlib import Path
+
+    exe = Path(sys.executable).with_name("policy")
+    exe = exe if exe.is_file() else Path(shutil.which("policy"))
+    out = tmp_path / "ddp_run.pt"
+    args = ["train", "--data", data_dir, "--out", out, "--epochs", "1", "--points", "128"]
+    r = _torchrun(tmp_path, exe, *args, "--batch", "2", "--json")
+    assert r.returncode == 0, r.stderr[-3000:]
+    ck = load_checkpoint(out)
+    assert ck.training.epoch == 1 and ck.training.step == 1  # 2 training scenes, 1 batch
+    rows = read_csv(out.with_name("ddp_run_metrics.csv"))
+    assert len(rows) == 1  # rank 0 alone writes
+    odd = _torchrun(tmp_path, exe, *args[:4], tmp_path / "odd.pt", *args[5:], "--batch", "3")
+    assert odd.returncode != 0 and "multiple of 2" in odd.stdout + odd.stderr
