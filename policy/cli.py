@@ -312,6 +312,10 @@ def train_cmd(
     epochs: int = typer.Option(10, min=1, help="Total epochs (a resumed run continues to it)."),
     batch: int = typer.Option(4, min=1, help="Crops per optimizer step."),
     points: int = typer.Option(10_000, min=1, help="Points per crop (paper: 10000)."),
+    clouds: str = typer.Option(
+        "fused", help="Crops of: fused (multi-view, exact) | single (a saved view as seen)."
+    ),
+    crops_per_scene: int = typer.Option(1, min=1, help="Crops drawn per scene per epoch."),
     lr: float = typer.Option(1e-3, help="Adam learning rate."),
     val_fraction: float = typer.Option(0.1, help="Share of scenes held out, in [0, 1)."),
     seed: int = typer.Option(0, min=0, help="Seed of weights, split, crops and order."),
@@ -333,6 +337,8 @@ def train_cmd(
             epochs=epochs,
             batch=batch,
             points=points,
+            clouds=clouds,
+            crops_per_scene=crops_per_scene,
             lr=lr,
             val_fraction=val_fraction,
             seed=seed,

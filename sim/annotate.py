@@ -48,13 +48,21 @@ def _tri(mask_evaluated: np.ndarray, ok: np.ndarray) -> np.ndarray:
 
 def point_labels(cloud, grasps: Grasps, good: np.ndarray, radius: float) -> np.ndarray:
     """1 for every cloud point within ``radius`` of a passing candidate on the same object."""
-    labels = np.zeros(len(cloud), np.float32)
+    return labels_near(cloud.points, cloud.seg, grasps, good, radius)
+
+
+def labels_near(
+    points: np.ndarray, seg: np.ndarray, grasps: Grasps, good: np.ndarray, radius: float
+) -> np.ndarray:
+    """float32 (N,): 1 for each point (with object id ``seg``) within ``radius`` of a
+    passing (``good``) candidate on the same object, else 0."""
+    labels = np.zeros(len(points), np.float32)
     for oid in np.unique(grasps.object_id[good]):
-        sel = np.nonzero(cloud.seg == oid)[0]
+        sel = np.nonzero(seg == oid)[0]
         centres = grasps.position[good & (grasps.object_id == oid)]
         if len(sel) == 0 or len(centres) == 0:
             continue
-        d, _ = cKDTree(centres).query(cloud.points[sel], k=1, distance_upper_bound=radius)
+        d, _ = cKDTree(centres).query(points[sel], k=1, distance_upper_bound=radius)
         labels[sel[np.isfinite(d)]] = 1.0
     return labels
 

@@ -204,6 +204,33 @@ def load_labelled_cloud(path: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray]
     return pts[ok], nrm[ok], lab[ok]
 
 
+#: what a training crop is cut from: the scene's fused multi-view cloud (exact, as the
+#: dataset stores it) or one saved view as the camera delivered it (the scene's depth
+#: model), observed by the policies' own code (:func:`policy.observation.observation_from_scene`)
+CLOUDS = ("fused", "single")
+
+
+def load_view_cloud(
+    path: Path, view: int, cup: CupSpec, voxel: float = 0.002
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Points, normals and labels of saved view ``view`` of a scene as a policy sees it:
+    the depth model's depth, normals estimated from it, the renderer's masks; a point is
+    labelled 1 within the cup radius of a candidate that passed every check, on the same
+    object (the dataset's rule, :func:`sim.annotate.point_labels`, applied to the view)."""
+    from policy.observation import observation_from_scene
+    from sim.annotate import labels_near
+    from sim.grasp import Grasps
+
+    try:
+        obs = observation_from_scene(path, view, voxel=voxel)
+        g = load_npz(path / "grasps.npz", required=("object_id", "position", "rotation", "q"))
+    except SimError as e:
+        raise TrainDataError(f"{e}") from None
+    grasps = Grasps(g["object_id"], g["position"], g["rotation"])
+    lab = labels_near(obs.points, obs.instance, grasps, np.asarray(g["q"]) == 1, cup.radius)
+    return obs.points.astype(np.float32), obs.normals.astype(np.float32), lab
+
+
 def augmentation(rng: np.random.Generator, tilt: float = MAX_TILT) -> tuple[np.ndarray, float]:
     """A random rotation (3, 3), about z then tilted by up to ``tilt`` rad about a random
     horizontal axis, and a scale in :data:`SCALE_RANGE`."""
@@ -222,7 +249,8 @@ class SceneCrops(Dataset):
     ``normals`` (K, 3), ``labels`` (K,), and ``scene`` (its index in ``scenes``).
 
     Item ``i`` is crop ``i % crops_per_scene`` of scene ``i // crops_per_scene``, drawn from
-    ``default_rng([seed, epoch, i])`` (:meth:`set_epoch`); ``augment=False`` (validation)
+    ``default_rng([seed, epoch, i])`` (:meth:`set_epoch`), cut from the fused cloud or, with
+    ``clouds="single"``, from one saved view drawn from the same generator (:data:`CLOUDS`); ``augment=False`` (validation)
     keeps the crop's centre random but leaves the points unrotated and unscaled. A cloud of
     fewer than K points gives all of them, repeated up to K. Scenes are read on first use
     and the most recent ``cache_scenes`` kept in memory.
@@ -235,7 +263,9 @@ class SceneCrops(Dataset):
         seed: int = 0,
         augment: bool = True,
         crops_per_scene: int = 1,
-        cache_scenes: int = 64,
+        cache_scenes: int = 256,
+        clouds: str = "fused",
+        cup: CupSpec | None = None,
     ):
         if not scenes:
             raise TrainDataError("SceneCrops: no scenes")
@@ -245,13 +275,19 @@ class SceneCrops(Dataset):
             raise ConfigError(f"crops per scene must be an integer >= 1, got {crops_per_scene!r}")
         if crops_per_scene < 1:
             raise ConfigError(f"crops per scene must be an integer >= 1, got {crops_per_scene}")
+        if clouds not in CLOUDS:
+            raise ConfigError(f"--clouds {clouds!r}: use one of {', '.join(CLOUDS)}")
+        if clouds == "single" and cup is None:
+            raise ConfigError("single-view crops need the cup (its radius labels the view)")
+        self.clouds, self.cup = clouds, cup
         self.scenes = tuple(scenes)
         self.points = points
         self.seed = seed
         self.augment = augment
         self.crops_per_scene = crops_per_scene
         self.epoch = 0
-        self._cache: OrderedDict[int, _Loaded] = OrderedDict()
+        self._cache: OrderedDict[tuple[int, int | None], _Loaded] = OrderedDict()
+        self._n_views: dict[int, int] = {}
         self._cache_size = max(1, cache_scenes)
 
     def set_epoch(self, epoch: int) -> None:
@@ -262,14 +298,18 @@ class SceneCrops(Dataset):
     def __len__(self) -> int:
         return len(self.scenes) * self.crops_per_scene
 
-    def _scene(self, k: int) -> _Loaded:
-        hit = self._cache.get(k)
+    def _scene(self, k: int, view: int | None = None) -> _Loaded:
+        key = (k, view)
+        hit = self._cache.get(key)
         if hit is not None:
-            self._cache.move_to_end(k)
+            self._cache.move_to_end(key)
             return hit
-        pts, nrm, lab = load_labelled_cloud(self.scenes[k].path)
+        if view is None:
+            pts, nrm, lab = load_labelled_cloud(self.scenes[k].path)
+        else:
+            pts, nrm, lab = load_view_cloud(self.scenes[k].path, view, self.cup)
         loaded = _Loaded(pts, nrm, lab, cKDTree(pts))
-        self._cache[k] = loaded
+        self._cache[key] = loaded
         while len(self._cache) > self._cache_size:
             self._cache.popitem(last=False)
         return loaded
@@ -278,8 +318,12 @@ class SceneCrops(Dataset):
         if not 0 <= i < len(self):
             raise IndexError(f"crop {i} of {len(self)}")
         k = i // self.crops_per_scene
-        sc = self._scene(k)
         rng = np.random.default_rng([self.seed, self.epoch, i])
+        view = None
+        if self.clouds == "single":
+            n_views = self._views(k)
+            view = int(rng.integers(n_views))
+        sc = self._scene(k, view)
         n = len(sc.points)
         centre = sc.points[rng.integers(n)]
         if n <= self.points:
@@ -300,6 +344,18 @@ class SceneCrops(Dataset):
             labels=torch.from_numpy(sc.labels[idx].copy()),
             scene=torch.tensor(k),
         )
+
+    def _views(self, k: int) -> int:
+        n = self._n_views.get(k)
+        if n is None:
+            n = len(sorted((self.scenes[k].path / "views").glob("*.npz")))
+            if n == 0:
+                raise TrainDataError(
+                    f"{self.scenes[k].path}: no saved views for single-view crops; generate "
+                    "the dataset with --save-views >= 1 or train on --clouds fused"
+                )
+            self._n_views[k] = n
+        return n
 
     def batch(self, indices) -> dict[str, torch.Tensor]:
         """Items ``indices`` stacked along a new first dimension."""

@@ -29,7 +29,7 @@ from policy.pointnet.checkpoint import (
     load_checkpoint,
     save_checkpoint,
 )
-from policy.pointnet.data import SceneCrops, SceneSet, find_scenes, split_by_scene
+from policy.pointnet.data import CLOUDS, SceneCrops, SceneSet, find_scenes, split_by_scene
 from policy.pointnet.distributed import DistContext, barrier, context_from_env
 from policy.pointnet.model import CONFIGS, build_model, score_loss, set_bn_momentum
 from sim.errors import ConfigError
@@ -64,6 +64,7 @@ class TrainConfig:
     lr: float = 1e-3  #: Adam learning rate at epoch 0
     weight_decay: float = 1e-4  #: Adam L2 penalty
     points: int = 10_000  #: points per crop (paper: 10 000); fewer: faster, less context
+    clouds: str = "fused"  #: crops of the fused cloud or of single saved views (data.CLOUDS)
     crops_per_scene: int = 1  #: crops drawn from each training scene per epoch
     val_fraction: float = 0.1  #: share of scenes held out whole for validation (0: none)
     seed: int = 0  #: weights, split, crops, augmentation, batch order and dropout
@@ -101,6 +102,8 @@ class TrainConfig:
             v = getattr(self, name)
             if not 0.0 < v <= 1.0:
                 raise ConfigError(f"{name} {v}: must be in (0, 1]")
+        if self.clouds not in CLOUDS:
+            raise ConfigError(f"--clouds {self.clouds!r}: use one of {', '.join(CLOUDS)}")
         if self.device not in DEVICES:
             raise ConfigError(f"--device {self.device!r}: use one of {', '.join(DEVICES)}")
 
@@ -357,12 +360,13 @@ def train(cfg: TrainConfig, progress: bool = True) -> TrainSummary:
     scenes = find_scenes(cfg.data)
     train_ids, val_ids = split_by_scene(scenes.ids, cfg.val_fraction, cfg.seed)
     by_id = {s.scene_id: s for s in scenes.scenes}
+    clouds = dict(clouds=cfg.clouds, cup=scenes.cup)
     train_ds = SceneCrops(
-        [by_id[i] for i in train_ids], cfg.points, cfg.seed, True, cfg.crops_per_scene
+        [by_id[i] for i in train_ids], cfg.points, cfg.seed, True, cfg.crops_per_scene, **clouds
     )
     # validation: other seed stream, no augmentation, epoch 0 always (the same crops)
     val_ds = (
-        SceneCrops([by_id[i] for i in val_ids], cfg.points, cfg.seed + 1, False, 1)
+        SceneCrops([by_id[i] for i in val_ids], cfg.points, cfg.seed + 1, False, 1, **clouds)
         if val_ids
         else None
     )

@@ -409,3 +409,37 @@ def test_policy_train_runs_under_torchrun(data_dir, tmp_path):
     assert len(rows) == 1  # rank 0 alone writes
     odd = _torchrun(tmp_path, exe, *args[:4], tmp_path / "odd.pt", *args[5:], "--batch", "3")
     assert odd.returncode != 0 and "multiple of 2" in odd.stdout + odd.stderr
+
+
+# ---------------------------------------------------------------- single-view crops
+
+
+def test_single_view_crops_are_the_policy_observation_labelled_by_the_dataset_rule(
+    annotated_scene,
+):
+    from policy.observation import observation_from_scene
+    from policy.pointnet.data import load_view_cloud
+    from sim.files import load_npz
+
+    scenes = find_scenes([annotated_scene])
+    cup = scenes.cup
+    pts, nrm, lab = load_view_cloud(annotated_scene, 1, cup)
+    obs = observation_from_scene(annotated_scene, 1)
+    np.testing.assert_array_equal(pts, obs.points)  # what the policy sees, not the fused cloud
+    np.testing.assert_array_equal(nrm, obs.normals)
+    g = load_npz(annotated_scene / "grasps.npz")
+    good = g["q"] == 1
+    assert good.any() and 0 < lab.mean() < 1
+    # a point is 1 exactly when a passing candidate of its own object lies within the radius
+    rng = np.random.default_rng(0)
+    for i in rng.choice(len(pts), 300, replace=False):
+        own = good & (g["object_id"] == obs.instance[i])
+        d = np.linalg.norm(g["position"][own] - pts[i], axis=1) if own.any() else np.inf
+        assert lab[i] == float(np.min(d) <= cup.radius)
+    ds = SceneCrops(list(scenes.scenes), points=500, seed=2, clouds="single", cup=cup)
+    item = ds[0]
+    assert item["xyz"].shape == (500, 3) and set(np.unique(item["labels"].numpy())) <= {0.0, 1.0}
+    with pytest.raises(ConfigError, match="need the cup"):
+        SceneCrops(list(scenes.scenes), points=500, clouds="single")
+    with pytest.raises(ConfigError, match="--clouds"):
+        SceneCrops(list(scenes.scenes), points=500, clouds="both")
