@@ -136,6 +136,41 @@ def inference_table(args, threads: list[int]) -> None:
     torch.set_num_threads(args.threads)
 
 
+def policy_table(args, threads: list[int]) -> None:
+    """The pointnet policy's scorer: the cloud cut into K-nearest crops (the checkpoint's
+    training crops, here 10 000) and run in batches; a random ``small`` network."""
+    import tempfile
+    from pathlib import Path
+
+    from policy.pointnet.checkpoint import save_checkpoint
+    from policy.pointnet.infer import InferenceConfig, PointNetScorer, crop_cover
+    from sim.suction.cup import load_cup
+
+    cup = load_cup()
+    with tempfile.TemporaryDirectory() as tmp:
+        path = save_checkpoint(
+            Path(tmp) / "bench.pt",
+            build_model("small", seed=0),
+            cup,
+            "carmine",
+            dataset=dict(points_per_crop=10_000),
+        )
+        print("\npointnet policy scorer ('small', crops of 10 000 points, batch 4), CPU")
+        for n in (20_000, 40_000):
+            xyz, normals = tabletop(n, seed=2)
+            pts, nrm = xyz[0].numpy(), normals[0].numpy()
+            crops = len(crop_cover(pts, np.arange(n), 10_000, InferenceConfig().interior).crops)
+            for th in threads:
+                torch.set_num_threads(th)
+                scorer = PointNetScorer(path, cup, InferenceConfig(device="cpu"))
+                scorer.score_points(pts, nrm)  # warm-up
+                res = timed(
+                    lambda s=scorer, p=pts, q=nrm: s.score_points(p, q), args.repeats, args.budget
+                )
+                row(f"every point of {n} ({crops} crops), {th} thread(s)", res)
+    torch.set_num_threads(args.threads)
+
+
 def training_table(args, threads: list[int]) -> None:
     xyz, normals = tabletop(20000, seed=1, batch=args.batch)
     labels = (xyz[..., 2] > 0.01).float()
@@ -176,6 +211,7 @@ def main() -> None:
         ops_table(args)
     threads = sorted({args.threads, 1}, reverse=True)  # 1 thread: what a busy machine allows
     inference_table(args, threads)
+    policy_table(args, threads)
     training_table(args, threads)
     print(f"\nload average at the end {', '.join(f'{x:.1f}' for x in os.getloadavg())}")
 

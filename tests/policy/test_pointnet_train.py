@@ -392,6 +392,7 @@ def test_two_process_step_gives_the_one_process_gradient(data_dir, tmp_path):
     )
 
 
+@pytest.mark.slow
 def test_policy_train_runs_under_torchrun(data_dir, tmp_path):
     import shutil
     import sys
