@@ -125,6 +125,10 @@ def _list_yaml_cup(tmp: Path) -> str:
     return str(p)
 
 
+def _no_checkpoint(tmp) -> str:
+    return str(tmp / "none.pt")
+
+
 # (arguments after ``--log LOG``, the option the message must name, the twin class)
 REFUSED = [
     (["--policy", "foo"], "--policy", _NoTwin),
@@ -149,6 +153,9 @@ REFUSED = [
     # geometric from the first look, before the log opens: test_twin_pick)
     (["--prompt", "green unicorn", "--segmenter", "sim"], "--prompt", _TinyTwin),
     (["NO-OVERWRITE"], "--log", _NoTwin),  # the log exists and --overwrite is not given
+    # pointnet's checkpoint is loaded and checked before anything is built
+    (["--policy", "pointnet", "--checkpoint", _no_checkpoint], "checkpoint", _NoTwin),
+    (["--policy", "analytic", "--checkpoint", _no_checkpoint], "--checkpoint", _NoTwin),
 ]
 
 
