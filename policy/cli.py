@@ -361,7 +361,8 @@ def train_cmd(
                 f"({res.train_scenes} train / {len(res.val_scenes)} validation scenes)"
             )
         typer.echo(
-            f"checkpoint: {res.checkpoint}\nmetrics: {res.metrics_csv}\ncurve: {res.loss_png}"
+            f"checkpoint: {res.checkpoint}\nbest (lowest validation MSE): {res.best_checkpoint}\n"
+            f"metrics: {res.metrics_csv}\ncurve: {res.loss_png}"
         )
 
 

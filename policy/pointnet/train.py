@@ -122,6 +122,13 @@ class TrainConfig:
         p = Path(self.out)
         return p.with_name(f"{p.stem}_loss.png")
 
+    @property
+    def best_path(self) -> Path:
+        """The checkpoint of the epoch with the lowest validation MSE so far (no
+        optimizer state: for inference, not for resuming)."""
+        p = Path(self.out)
+        return p.with_name(f"{p.stem}_best{p.suffix}")
+
 
 @dataclass(frozen=True)
 class EpochMetrics:
@@ -142,6 +149,7 @@ class TrainSummary:
     """What :func:`train` did."""
 
     checkpoint: str
+    best_checkpoint: str | None  #: lowest validation MSE so far (None: no validation split)
     metrics_csv: str
     loss_png: str
     epoch: int  #: epochs completed in all
@@ -442,8 +450,18 @@ def train(cfg: TrainConfig, progress: bool = True) -> TrainSummary:
             )
             # the row before the checkpoint: a crash between them reruns this epoch, whose
             # row a resume drops (rows past the checkpoint's epoch are discarded)
+            earlier = [float(r["val_mse"]) for r in _read_rows(csv_path, upto=epoch)]
             _append_row(csv_path, last)
             plot_curve(csv_path, png_path)
+            if val_ds is not None and all(val_mse < v for v in earlier if v == v):
+                save_checkpoint(
+                    cfg.best_path,
+                    model,
+                    scenes.cup,
+                    scenes.depth_model,
+                    dataset=record,
+                    training=TrainingState(epoch + 1, step, None),
+                )
             save_checkpoint(
                 out,
                 model,
@@ -457,6 +475,7 @@ def train(cfg: TrainConfig, progress: bool = True) -> TrainSummary:
         plot_curve(csv_path, png_path)
     return TrainSummary(
         checkpoint=str(out),
+        best_checkpoint=str(cfg.best_path) if val_ids and cfg.best_path.is_file() else None,
         metrics_csv=str(csv_path),
         loss_png=str(png_path),
         epoch=max(start, cfg.epochs),

@@ -245,6 +245,10 @@ def test_two_epochs_write_csv_curve_and_checkpoint(two_epochs, data_dir):
     assert not set(ds["train_scenes"]) & set(ds["val_scenes"])
     # the val split is the one split_by_scene gives for the run's seed and fraction
     assert split_by_scene(all_ids, 0.34, 3)[1] == ds["val_scenes"]
+    # the best checkpoint is the epoch of the lowest validation MSE, without optimizer state
+    best = load_checkpoint(res.best_checkpoint)
+    assert best.training.epoch == 1 + int(np.argmin([float(r["val_mse"]) for r in rows]))
+    assert best.training.optimizer is None
 
 
 def test_resume_gives_the_uninterrupted_weights(two_epochs, data_dir, tmp_path):
