@@ -105,6 +105,7 @@ def predicted_candidates(board, world_T_board: np.ndarray, cfg: TrialConfig):
 
 def _plan(planner, q_now, q_home, p, a, cfg: TrialConfig, lift: bool):
     """Segments of one attempt, or (None, why)."""
+    planner.fresh()
     p_pre = p - cfg.pregrasp * a
     q_pre = planner.solve(p_pre, a, q_now, q_home)
     if q_pre is None:

@@ -137,10 +137,19 @@ class Planner:
         b = limits.bounds
         self._random_seeds = rng.uniform(b[:, 0], b[:, 1], (cfg.ik_seeds, 8))
         self._random_seeds[:, 0] = rng.uniform(0.15, limits.upper[0], cfg.ik_seeds)
-        self._good: list[np.ndarray] = []  # solutions found before: good seeds for the next
+        # solutions found earlier in the same plan: good seeds for its next solves. Cleared
+        # by each plan (:meth:`fresh`), so that a plan depends on its inputs only and never
+        # on what was planned before (a shared planner once planned 37 of 43 targets, a
+        # fresh one per target 39)
+        self._good: list[np.ndarray] = []
         self._ik_s = self._ruckig_s = 0.0  # time spent in IK and in ruckig, for PickPlan
 
     # ------------------------------------------------------------------ pieces
+    def fresh(self) -> None:
+        """Forget the solutions of earlier plans: call at the start of every plan made of
+        several :meth:`solve` calls (:meth:`plan_pick` does)."""
+        self._good.clear()
+
     def seeds(self, *first: np.ndarray) -> np.ndarray:
         s = [np.asarray(f, float) for f in first if f is not None] + self._good[-16:]
         return np.concatenate([np.array(s).reshape(-1, 8), self._random_seeds])
@@ -301,6 +310,7 @@ class Planner:
         points (world frame, before the pick), carried with the cup and checked against
         the scene on the way to the drop box (raised first where needed)."""
         t0 = time.perf_counter()
+        self.fresh()
         ik0, rk0 = self._ik_s, self._ruckig_s
         cfg = self.cfg
         p = np.asarray(position, float)
