@@ -3,10 +3,18 @@
 What a real robot can run out of the box, and what the stack defaults to:
 
 1. **Support surfaces out.** Large planes (the table, a bin's floor and walls, the floor
-   beyond) are found by RANSAC (open3d ``segment_plane``) on a voxelised cloud, one after
-   the other, and their inliers removed. A plane counts as support when it is large: its
-   inliers span more than ``support_span`` along both principal directions or hold more
-   than ``support_fraction`` of the points; an object's face never does.
+   beyond) are found by RANSAC (open3d ``segment_plane``) on a strided sample of the
+   cloud, one after the other, and their inliers removed. A plane counts as support when
+   it is large: one connected region of its inliers spans more than ``support_span``
+   along both principal directions (a table), or is long and narrow beside a known ground
+   (a bin's wall or rim). A bin's floor in a full bin is seen only in fragments between
+   the objects, none of them large: a plane also counts as support when it *bounds* the
+   scene, that is when its fragments together span ``support_span`` both ways and almost
+   nothing is seen behind it inside their image hull (objects lie on one side of a floor
+   or a wall; several objects' faces at one height always show the table behind and
+   between them). Once a plane is support, each of its inlier regions of
+   ``min_fragment_pixels`` or more inside that hull is support too (the table beyond the
+   bin, the wall between two objects leaning on it).
 2. **Boundaries.** Between neighbouring pixels the surface is cut where the depth jumps
    (more than the sensor's noise allows at that range), where two surfaces meet in a
    concave crease (touching objects, an object standing on another: convex creases, the
@@ -41,11 +49,19 @@ class GeometricConfig:
     plane_dist: float = 0.005  #: m, RANSAC inlier distance
     plane_rel: float = 0.004  #: m / m^2, added to it for the inliers: the noise at range
     max_planes: int = 16  #: planes searched at most
+    seed: int = 0  #: seed of the RANSAC draws
     support_span: float = 0.25  #: m, a plane region wider than this is support
     min_support_pixels: int = 300  #: a smaller plane region is no support
     #: m: a plane region longer than support_span and narrower than this is a bin's wall
     #: or rim (an object's face that long and that narrow is rare)
     max_wall_height: float = 0.20
+    #: a plane whose fragments span support_span both ways and with fewer than this
+    #: fraction of the pixels inside their image hull behind it bounds the scene: support
+    max_behind: float = 0.01
+    min_fragment_pixels: int = 30  #: a support plane's inlier region this large is support
+    #: a wide region must fill this much of its image hull (a bin's rim is a ring)
+    min_fill: float = 0.35
+    rim_width: float = 0.03  #: m: a level strip narrower than this beside the ground is a rim
     #: depth jump (m) that separates surfaces: jump_abs + jump_rel * z^2 (the Carmine's
     #: axial noise grows with the square of the range)
     jump_abs: float = 0.006
@@ -83,7 +99,7 @@ class GeometricSegmenter:
         depth = np.asarray(depth, np.float32)
         pts = _points(depth, K)
         valid = depth > 0
-        fg = valid & ~self._support(pts, valid)
+        fg = valid & ~self._support(pts, valid, float(K[0, 0]))
         smooth = _smooth_depth(depth)
         normals = _normals(_points(smooth, K), valid, g.normal_step)
         cut = self._boundaries(pts, smooth, normals, rgb, fg)
@@ -138,7 +154,7 @@ class GeometricSegmenter:
         return out
 
     # ----------------------------------------------------------------- stages
-    def _support(self, pts: np.ndarray, valid: np.ndarray) -> np.ndarray:
+    def _support(self, pts: np.ndarray, valid: np.ndarray, fpx: float) -> np.ndarray:
         """(H, W) bool: pixels on a large plane (table, bin floor and walls, floor).
 
         RANSAC finds planes in a strided sample of the cloud; a plane's inliers (at full
@@ -150,6 +166,7 @@ class GeometricSegmenter:
         import open3d as o3d
 
         g = self.geo
+        o3d.utility.random.seed(g.seed)  # RANSAC draws: the same frame gives the same masks
         h, w = valid.shape
         s = 4  # sample stride (px): ~19k points of a 640x480 image
         sample_mask = np.zeros_like(valid)
@@ -160,6 +177,7 @@ class GeometricSegmenter:
         z = pts[..., 2]
         tol = g.plane_dist + g.plane_rel * z**2  # the sensor's noise at each pixel's range
         ground: np.ndarray | None = None
+        gd = 0.0
         remaining = sample_mask.copy()
         for _ in range(g.max_planes):
             idx = np.nonzero(remaining.ravel())[0]
@@ -177,33 +195,100 @@ class GeometricSegmenter:
             dist = np.abs(pts.reshape(-1, 3) @ n + d).reshape(h, w)
             on = valid & ~support & (dist < tol)
             regions, k = ndimage.label(on)
-            if k:
-                sizes = np.bincount(regions.ravel(), minlength=k + 1)
-                for r in np.nonzero(sizes >= g.min_support_pixels)[0]:
-                    if r == 0:
-                        continue
-                    m = regions == r
-                    p = pts[m]
-                    p = p[:: max(1, len(p) // 3000)]
-                    c = p - p.mean(axis=0)
-                    _, _, vt = np.linalg.svd(c, full_matrices=False)
-                    proj = c @ vt[:2].T
-                    span = np.percentile(proj, 99, axis=0) - np.percentile(proj, 1, axis=0)
-                    wide = min(span) > g.support_span
-                    # a bin's wall (upright) or rim (level, narrow): long and narrow
-                    long_narrow = (
-                        ground is not None
-                        and max(span) > g.support_span
-                        and min(span) < g.max_wall_height
-                    )
-                    if wide or long_narrow:
-                        support |= m
-                        if ground is None and wide:
-                            ground = n
+            if not k:
+                remaining &= ~(dist < max(g.plane_dist, 1e-4))
+                continue
+            up = 0.0 if ground is None else abs(float(n @ ground))
+            level, upright = up > np.cos(np.deg2rad(10)), up < np.sin(np.deg2rad(15))
+            accepted = False
+            sizes = np.bincount(regions.ravel(), minlength=k + 1)
+            for r in np.nonzero(sizes >= g.min_support_pixels)[0]:
+                if r == 0:
+                    continue
+                m = regions == r
+                span = _spans(pts[m])
+                # wide and filled: a ring (a bin's rim) or a plane through a pile's many
+                # faces spans as much but fills little of its hull
+                wide = (
+                    min(span) > g.support_span
+                    and m.sum() > g.min_fill * (_image_hull(m) & valid).sum()
+                )
+                # a bin's wall: upright, long and narrow
+                wall = upright and max(span) > g.support_span and min(span) < g.max_wall_height
+                if wide or wall:
+                    support |= m
+                    accepted = True
+                    if ground is None and wide:
+                        ground, gd = n, d
+                elif level and max(span) > g.support_span:
+                    # a bin's rim and what touches it at its height: only the thin part
+                    # (narrower than rim_width) is the rim
+                    r_px = max(1, int(0.5 * g.rim_width * fpx / float(np.median(z[m]))))
+                    support |= m & ~ndimage.binary_opening(m, iterations=r_px)
+            if ground is None or level or upright:
+                before = support.sum()
+                accepted = self._bounding(pts, valid, regions, sizes, n, d, tol, accepted, support)
+                if ground is None and accepted and support.sum() > before:
+                    ground, gd = n, d
             # the plane's sample points are done with, whether support or an object's face
             remaining &= ~(dist < max(g.plane_dist, 1e-4))
             remaining &= ~support
+        if ground is not None:
+            self._floor(pts, valid, support, ground, gd, tol)
         return support
+
+    def _bounding(self, pts, valid, regions, sizes, n, d, tol, accepted, support) -> bool:
+        """Adds to ``support`` (in place) the fragments of plane (n, d) when it is support
+        (``accepted``) or bounds the scene (see the module docstring); whether it is."""
+        g = self.geo
+        h, w = valid.shape
+        big = np.nonzero(sizes >= g.min_fragment_pixels)[0]
+        frag = np.isin(regions, big[big > 0])
+        if not frag.any():
+            return accepted
+        hull = _image_hull(frag)
+        side = (pts.reshape(-1, 3) @ n + d).reshape(h, w) * (np.sign(d) or 1.0)
+        behind = valid & hull & (side < -3 * tol)  # beyond the plane, seen from the camera
+        bounds = behind.sum() < g.max_behind * max(int((valid & hull).sum()), 1)
+        if not accepted and bounds and min(_spans(pts[frag])) > g.support_span:
+            accepted = True
+        if accepted and bounds:
+            support |= frag & hull
+        return accepted
+
+    def _floor(self, pts, valid, support, ground, gd, tol) -> None:
+        """A bin's floor (in place into ``support``): the lowest level plane above the
+        ground, seen in fragments between the objects, that bounds the scene. RANSAC
+        rarely proposes it in a full bin: planes through the pile's many faces hold more
+        points. Candidates are the peaks of the heights above the ground."""
+        g = self.geo
+        h, w = valid.shape
+        height = (pts.reshape(-1, 3) @ ground + gd).reshape(h, w) * (np.sign(gd) or 1.0)
+        left = valid & ~support & (height > 0.003) & (height < 0.15)
+        if left.sum() < g.min_support_pixels:
+            return
+        hist, edges = np.histogram(height[left], bins=np.arange(0.003, 0.15, 0.004))
+        for i in np.argsort(-hist)[:3]:
+            if hist[i] < g.min_support_pixels:
+                break
+            hf = 0.5 * (edges[i] + edges[i + 1])
+            on = valid & ~support & (np.abs(height - hf) < tol)
+            regions, k = ndimage.label(on)
+            if not k:
+                continue
+            sizes = np.bincount(regions.ravel(), minlength=k + 1)
+            if self._bounding(
+                pts,
+                valid,
+                regions,
+                sizes,
+                ground,
+                gd - hf * (np.sign(gd) or 1.0),
+                tol,
+                False,
+                support,
+            ):
+                return
 
     def _boundaries(self, pts, depth, normals, rgb, fg) -> np.ndarray:
         """(H, W) bool: pixels next to a depth jump, a concave crease or a colour edge."""
@@ -241,6 +326,25 @@ class GeometricSegmenter:
             cut[a] |= crease
             cut[b] |= crease
         return cut
+
+
+def _spans(p: np.ndarray) -> np.ndarray:
+    """(2,) extent (m, 1st to 99th percentile) of points along their two principal
+    directions (an SVD of at most ~3000 of them)."""
+    p = p[:: max(1, len(p) // 3000)]
+    c = p - p.mean(axis=0)
+    _, _, vt = np.linalg.svd(c, full_matrices=False)
+    proj = c @ vt[:2].T
+    return np.percentile(proj, 99, axis=0) - np.percentile(proj, 1, axis=0)
+
+
+def _image_hull(mask: np.ndarray) -> np.ndarray:
+    """(H, W) bool: the convex hull of a mask's pixels (OpenCV)."""
+    ys, xs = np.nonzero(mask)
+    hull = cv2.convexHull(np.stack([xs, ys], 1).astype(np.int32))
+    out = np.zeros(mask.shape, np.uint8)
+    cv2.fillConvexPoly(out, hull, 1)
+    return out.astype(bool)
 
 
 def _attr_dict(a) -> dict:

@@ -109,6 +109,29 @@ def test_a_box_in_a_bin_is_the_only_instance(geometric):
     assert iou(inst[0].mask, v.seg == 1) > 0.8
 
 
+def test_a_box_level_with_the_bins_rim_keeps_its_top(geometric):
+    """A box as tall as the bin, touching its wall: its top is level with the rim and joins
+    it into one plane region. That region spans the bin both ways, but a ring fills little
+    of its hull: only the rim's thin strip is support, and the box keeps its top (the
+    previous rule removed the top with the rim)."""
+    wall, h, inner = 0.01, 0.10, 0.32
+    parts = [box([inner + 2 * wall, inner + 2 * wall, wall], [0, 0, wall / 2])]
+    for sx, sy in ((1, 0), (-1, 0), (0, 1), (0, -1)):
+        ext = [wall, inner + 2 * wall, h] if sx else [inner + 2 * wall, wall, h]
+        parts.append(box(ext, [sx * (inner + wall) / 2, sy * (inner + wall) / 2, h / 2 + wall]))
+    bin_mesh = trimesh.util.concatenate(parts)
+    x = inner / 2 - 0.04  # the box's +x face on the bin's +x wall
+    obj = box([0.08, 0.08, h], [x, 0.0, wall + h / 2])
+    v = scene({50: bin_mesh, 1: obj}, {50: "grey", 1: "grey"}, eye=(0.35, -0.25, 0.7))
+    inst = geometric.segment(v.rgb, v.depth, v.K, "all objects")
+    assert len(inst) == 1, [(i.label, int(i.mask.sum())) for i in inst]
+    top = (v.seg == 1) & (np.abs(v.normals[..., 2]) > 0.99)  # the box's level top
+    assert top.sum() > 500
+    assert (inst[0].mask & top).sum() > 0.8 * top.sum()
+    again = geometric.segment(v.rgb, v.depth, v.K, "all objects")  # seeded RANSAC
+    assert [np.array_equal(a.mask, b.mask) for a, b in zip(inst, again, strict=True)] == [True]
+
+
 @pytest.fixture(scope="module")
 def distractors():
     cyl = trimesh.creation.cylinder(radius=0.03, height=0.08, sections=48)
