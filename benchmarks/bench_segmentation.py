@@ -98,8 +98,15 @@ def frame_from_log(mcap: Path, out: Path) -> None:
         )
 
 
-def match(pred: np.ndarray, truth: np.ndarray, min_pixels: int) -> tuple[int, int, int]:
-    """(objects, predictions, matched at IoU >= 0.5, one to one)."""
+#: px: a truth object this large is "well seen" (about a 6 cm square at 1.1 m): in a bin,
+#: half the objects are slivers between others, which no pick targets before they are
+#: uncovered; recall is also given over the well-seen ones
+WELL_SEEN_PX = 2000
+
+
+def match(pred: np.ndarray, truth: np.ndarray, min_pixels: int) -> tuple[int, int, int, int, int]:
+    """(objects, predictions, matched at IoU >= 0.5 (one to one), well-seen objects (of
+    :data:`WELL_SEEN_PX` or more), well-seen matched)."""
     gt = [
         i
         for i, c in zip(*np.unique(truth[truth > 0], return_counts=True), strict=True)
@@ -121,7 +128,8 @@ def match(pred: np.ndarray, truth: np.ndarray, min_pixels: int) -> tuple[int, in
         if g not in used_g and p not in used_p:
             used_g.add(g)
             used_p.add(p)
-    return len(gt), len(pr), len(used_g)
+    big = {g for g in gt if (truth == g).sum() >= WELL_SEEN_PX}
+    return len(gt), len(pr), len(used_g), len(big), len(big & used_g)
 
 
 def prompts_for(truth: np.ndarray, cat: dict, rng: np.random.Generator, k: int, min_px: int):
@@ -221,17 +229,21 @@ def main() -> None:
     for name in backends:
         secs = []
         for preset in presets:
-            n_gt = n_pr = n_ok = 0
+            n_gt = n_pr = n_ok = n_big = n_big_ok = n_frames = 0
             for _seed, z, cat in frames(preset):
                 inst, dt = run(name, z, cat, "all objects")
                 secs.append(dt)
-                g, p, m = match(label_image(inst, z["depth"].shape), z["truth"], min_px)
+                g, p, m, b, bm = match(label_image(inst, z["depth"].shape), z["truth"], min_px)
                 n_gt, n_pr, n_ok = n_gt + g, n_pr + p, n_ok + m
+                n_big, n_big_ok, n_frames = n_big + b, n_big_ok + bm, n_frames + 1
             results["instances"][(name, preset)] = dict(
+                frames=n_frames,
                 objects=n_gt,
                 predictions=n_pr,
                 recall=n_ok / max(1, n_gt),
                 precision=n_ok / max(1, n_pr),
+                well_seen=n_big,
+                recall_well_seen=n_big_ok / max(1, n_big),
             )
         results["seconds"][name] = float(np.median(secs))
         if "level1" in presets:
@@ -252,12 +264,16 @@ def main() -> None:
                         wrong.append(f"{prompt} (scene {_seed}: {[i.label for i in inst[:3]]})")
             results["prompts"][name] = dict(right=right, total=total, wrong=wrong)
 
-    print("\n| backend | preset | objects | predictions | recall | precision |")
-    print("| --- | --- | ---: | ---: | ---: | ---: |")
+    print(
+        "\n| backend | preset | frames | objects | predictions | recall | precision "
+        f"| well seen (>= {WELL_SEEN_PX} px) | their recall |"
+    )
+    print("| --- | --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: |")
     for (name, preset), r in results["instances"].items():
         print(
-            f"| {name} | {preset} | {r['objects']} | {r['predictions']} | "
-            f"{100 * r['recall']:.1f} % | {100 * r['precision']:.1f} % |"
+            f"| {name} | {preset} | {r['frames']} | {r['objects']} | {r['predictions']} | "
+            f"{100 * r['recall']:.1f} % | {100 * r['precision']:.1f} % | {r['well_seen']} | "
+            f"{100 * r['recall_well_seen']:.1f} % |"
         )
     print("\n| backend | prompt accuracy | s / frame (median) |")
     print("| --- | ---: | ---: |")

@@ -56,8 +56,12 @@ class PickConfig:
     checkpoint: str | None = None  #: pointnet's network (None: the shipped checkpoint)
     prompt: str = "all objects"
     max_attempts: int | None = None  #: None: 2 x objects + 3; 0: no attempt (nothing moves)
-    top_k: int = 40  #: ranked grasps tried for planning before giving up on an observation
-    per_object: int = 5  #: of those, at most this many on one object (reach is per object)
+    #: ranked grasps tried for planning before giving up on an observation; None: no cap,
+    #: so an observation is given up on only when every visible target has been tried
+    #: (``per_object`` grasps each). A cap (the earlier 40) ended bin runs with most objects
+    #: never tried: the first eight out of reach used it up.
+    top_k: int | None = None
+    per_object: int = 5  #: at most this many grasps tried on one object (reach is per object)
     load_points: int = 10  #: an object with this many 5 mm voxels of others on top is loaded
     min_points: int = 60  #: an instance with fewer visible points is not a target
     lift_check: float = 0.05  #: m the held object must have risen
@@ -526,7 +530,13 @@ def attempt(
     if len(grasps) == 0:
         return _not_moved("no grasp", timings, base)
     if plan is None:
-        return _not_moved(f"plan failed ({why[0] if why else 'no candidates'})", timings, base)
+        n_obj = len(set(grasps.object_id.tolist()))
+        first = why[0] if why else "no candidates"
+        return _not_moved(
+            f"plan failed ({first}; {len(why)} grasps on {n_obj} visible objects tried)",
+            timings,
+            base,
+        )
     timings["plan_chosen"] = plan.seconds
     for name, seg in plan.segments.items():  # planned segment durations (replay splits by them)
         timings[f"seg_{name}"] = seg.duration
@@ -637,19 +647,19 @@ def plan_first(
     grasps,
     scene,
     drop,
-    top_k: int,
+    top_k: int | None,
     per_object: int | None = None,
     held: dict[int, np.ndarray] | None = None,
 ):
     """The first of the ranked ``grasps`` that can be planned (the paper's next-best order),
-    trying ``top_k`` at most and ``per_object`` at most on one object (an object out of
-    reach would otherwise use up the whole list): (plan, its index, the reasons the ones
-    tried before failed); (None, -1, reasons) if none. ``held``: each object's observed
+    trying ``top_k`` at most (None: all) and ``per_object`` at most on one object (an object
+    out of reach would otherwise use up the whole list): (plan, its index, the reasons the
+    ones tried before failed); (None, -1, reasons) if none. ``held``: each object's observed
     points, checked against the scene while carried."""
     why: list[str] = []
     tried: dict[int, int] = {}
     for i in range(len(grasps)):
-        if len(why) >= top_k:
+        if top_k is not None and len(why) >= top_k:
             break
         oid = int(grasps.object_id[i])
         if per_object is not None and tried.get(oid, 0) >= per_object:
