@@ -22,6 +22,9 @@ from sim.grasp import Grasps
 from sim.suction.cup import CupSpec
 from sim.suction.sampling import darboux_frames, farthest_point_sampling
 
+#: m: the safety margin counts a neighbour's points once per cube of this side
+MARGIN_VOXEL = 0.004
+
 # why a candidate was dropped before scoring
 KEPT, ON_GROUND, NEAR_NEIGHBOUR = 0, 1, 2
 
@@ -32,6 +35,9 @@ class LayerConfig:
     spacing: float | None = None  #: m between candidates (default: half the cup radius)
     margin: float = 0.01  #: m of clearance from other instances around the cup and tool
     margin_points: int = 2  #: neighbour points inside the margin that drop a candidate
+    #: m under the contact plane where a neighbour's point still counts (the lip's
+    #: compression, the sensor's noise)
+    margin_below: float = 0.003
     ground_tol: float = GROUND_TOL  #: m above the support plane still counted as ground
     nms_radius: float | None = None  #: m between kept grasps of one object (default: cup radius)
     min_score: float = 0.0  #: scores below are dropped
@@ -44,6 +50,7 @@ class LayerConfig:
             ("spacing", None, self.spacing is None or self.spacing >= 0, ">= 0 m"),
             ("margin", None, self.margin >= 0, ">= 0 m"),
             ("margin_points", None, self.margin_points >= 1, ">= 1"),
+            ("margin_below", None, self.margin_below >= 0, ">= 0 m"),
             ("ground_tol", None, self.ground_tol >= 0, ">= 0 m"),
             ("nms_radius", None, self.nms_radius is None or self.nms_radius >= 0, ">= 0 m"),
             ("min_score", "--min-score", 0.0 <= self.min_score <= 1.0, "in [0, 1]"),
@@ -186,10 +193,16 @@ def poses(
 def safety_margin(obs: Observation, cand: Candidates, cup: CupSpec, cfg: LayerConfig) -> np.ndarray:
     """int8 (M,) KEPT / ON_GROUND / NEAR_NEIGHBOUR.
 
-    The cup (radius + margin, over its height) and the tool (tool radius + margin, over the
-    tool length) are covered by balls along the approach axis; a candidate is dropped when
-    ``margin_points`` or more points of another instance lie inside them. Without instance
-    masks the instances are Euclidean clusters, so touching objects are not told apart."""
+    What the cup and the tool sweep: along the approach axis, from ``margin_below`` under
+    the contact plane up to the cup's height a cylinder of the cup's radius + margin, then
+    one of the tool's radius + margin over the tool's length. A candidate is dropped when
+    ``margin_points`` or more points of another instance (one per :data:`MARGIN_VOXEL`
+    cube) lie inside. Only the cup's side
+    of the contact plane counts: a neighbour lower than the contact, however close
+    sideways, is never reached (the previous rule, balls centred on the axis from the
+    contact up, reached a ball's radius below the plane too, and dropped most candidates
+    on the top of a tall object in a pile). Without instance masks the instances are
+    Euclidean clusters, so touching objects are not told apart."""
     m = len(cand)
     out = np.zeros(m, np.int8)
     if m == 0:
@@ -198,24 +211,58 @@ def safety_margin(obs: Observation, cand: Candidates, cup: CupSpec, cfg: LayerCo
     if obs.ground_z is not None:
         out[g.position[:, 2] < obs.ground_z + cfg.ground_tol] = ON_GROUND
     ids = instance_ids(obs, cfg.ground_tol)  # masks, or Euclidean clusters without them
-    a = g.approach
+    back = -g.approach  # from the contact out along the axis, where the cup and tool are
     r_cup, r_tool = cup.radius + cfg.margin, cup.tool_radius + cfg.margin
-    s_cup = np.linspace(0.0, cup.height, max(2, int(np.ceil(cup.height / (r_cup / 2))) + 1))
-    s_tool = np.arange(cup.height + r_tool / 2, cup.height + cup.tool_length + 1e-9, r_tool)
-    objects = ids > 0
-    tree_all = cKDTree(obs.points[objects])
-    counts = np.zeros(m, np.int64)
-    for s_list, r in ((s_cup, r_cup), (s_tool, r_tool)):
-        centres = g.position[:, None, :] - s_list[None, :, None] * a[:, None, :]
-        total = tree_all.query_ball_point(centres.reshape(-1, 3), r, return_length=True)
-        own = np.zeros_like(total)
-        flat_obj = np.repeat(g.object_id, len(s_list))
-        for oid in np.unique(g.object_id):
-            sel = flat_obj == oid
-            tree_own = cKDTree(obs.points[ids == oid])
-            own[sel] = tree_own.query_ball_point(centres.reshape(-1, 3)[sel], r, return_length=True)
-        # a point of another object in any ball counts; own points never do
-        counts = np.maximum(counts, (total - own).reshape(m, -1).max(axis=1))
+    h_cup, length = cup.height, cup.height + cup.tool_length
+    objects = np.nonzero(ids > 0)[0]
+    if len(objects) == 0:
+        return out
+    # obstacles: one point per instance and MARGIN_VOXEL cube (a bin frame's 90k points
+    # become about a quarter, and the rule takes 0.4-0.9 s on 700-1200 candidates against
+    # 0.25-0.5 s for the earlier ball counts, 2-4 s without the voxels)
+    cell = np.floor(obs.points[objects] / MARGIN_VOXEL).astype(np.int64)
+    cell -= cell.min(axis=0)
+    code = (ids[objects].astype(np.int64) * (cell[:, 0].max() + 1) + cell[:, 0]) * (
+        cell[:, 1].max() + 1
+    ) + cell[:, 1]
+    code = code * (cell[:, 2].max() + 1) + cell[:, 2]
+    objects = objects[np.unique(code, return_index=True)[1]]
+    # balls along the axis gather the points that may be inside (a superset: radius R of
+    # the wider cylinder, spaced R / 2 apart, from margin_below under the plane up), then
+    # each point is tested against the two cylinders exactly
+    big = max(r_cup, r_tool)
+    s = np.arange(-cfg.margin_below, length + big / 2, big / 2)
+    reach = float(np.hypot(big, big / 4))  # covers the cylinder between two ball centres
+    centres = g.position[:, None, :] + s[None, :, None] * back[:, None, :]
+    ci_parts, pt_parts = [], []
+    for oid in np.unique(g.object_id[out == KEPT]):
+        # per object, a tree of the other objects' points: the balls then gather only what
+        # may be in the way (a tree of all points returned each candidate's own surface, and
+        # listing it cost 4x the whole rule on a 1200-candidate bin frame)
+        others = objects[ids[objects] != oid]
+        if len(others) == 0:
+            continue
+        mine = np.nonzero((g.object_id == oid) & (out == KEPT))[0]
+        near = cKDTree(obs.points[others]).query_ball_point(
+            centres[mine].reshape(-1, 3), reach, return_sorted=False
+        )
+        lengths = np.fromiter((len(x) for x in near), np.int64, len(near))
+        if lengths.sum() == 0:
+            continue
+        pt_parts.append(others[np.concatenate([np.asarray(x, np.int64) for x in near if x])])
+        ci_parts.append(np.repeat(np.repeat(mine, len(s)), lengths))
+    if not ci_parts:
+        return out
+    ci, pt = np.concatenate(ci_parts), np.concatenate(pt_parts)
+    d = obs.points[pt] - g.position[ci]
+    t = np.einsum("ij,ij->i", d, back[ci])
+    rho = np.linalg.norm(d - t[:, None] * back[ci], axis=1)
+    inside = (t >= -cfg.margin_below) & (
+        ((t <= h_cup) & (rho <= r_cup)) | ((t > h_cup) & (t <= length) & (rho <= r_tool))
+    )
+    # a point in two balls of one candidate is counted once
+    key = np.unique(ci[inside] * len(obs.points) + pt[inside])
+    counts = np.bincount(key // len(obs.points), minlength=m)
     out[(counts >= cfg.margin_points) & (out == KEPT)] = NEAR_NEIGHBOUR
     return out
 

@@ -99,6 +99,39 @@ def test_safety_margin_removes_a_candidate_next_to_a_neighbour():
     assert why[0] == KEPT
 
 
+def _margin_scene(neighbour_z: float, neighbour_x: float):
+    """A box top (object 1, z = 5 cm, x in [-0.03, 0.05]) and a neighbour patch (object 2)
+    at height ``neighbour_z`` whose edge is at ``neighbour_x``; one top-down candidate on
+    the box at x = -0.02 (cup rim at x = -0.035)."""
+    p1, n1, i1 = plane(inst=1, centre=(0.01, 0.0))
+    p2, n2, i2 = plane(inst=2, z=neighbour_z, centre=(neighbour_x - 0.04, 0.0))
+    obs = make_observation(np.concatenate([p1, p2]), np.concatenate([n1, n2]), np.r_[i1, i2])
+    top = frame_from_approach(np.array([[0.0, 0.0, -1.0]]))
+    return obs, Candidates(np.arange(1), Grasps([1], [[-0.02, 0.0, 0.05]], top))
+
+
+def test_a_neighbour_below_the_contact_plane_is_out_of_the_cups_way():
+    """1 mm outside the rim but 1.5 cm lower: the cup comes down to the contact plane and
+    never reaches it. Balls centred on the axis (the previous rule, radius = cup radius +
+    margin = 2.5 cm) reached under the plane and dropped the candidate."""
+    obs, cand = _margin_scene(neighbour_z=0.035, neighbour_x=-0.036)
+    assert safety_margin(obs, cand, CUP, LayerConfig(margin=0.01))[0] == KEPT
+    # level with the contact it is in the margin
+    obs, cand = _margin_scene(neighbour_z=0.05, neighbour_x=-0.04)
+    assert safety_margin(obs, cand, CUP, LayerConfig(margin=0.01))[0] == NEAR_NEIGHBOUR
+
+
+def test_a_neighbour_beside_the_tool_drops_the_candidate():
+    """A taller neighbour whose top (z = 12 cm) lies 2.5 cm from the axis: beside the rigid
+    tool (radius 2 cm + 1 cm margin), 7 cm above the contact, outside the cup's cylinder
+    (1.5 + 1 cm)."""
+    obs, cand = _margin_scene(neighbour_z=0.12, neighbour_x=-0.045)
+    assert safety_margin(obs, cand, CUP, LayerConfig(margin=0.01))[0] == NEAR_NEIGHBOUR
+    # 4 cm from the axis it clears the tool
+    obs, cand = _margin_scene(neighbour_z=0.12, neighbour_x=-0.06)
+    assert safety_margin(obs, cand, CUP, LayerConfig(margin=0.01))[0] == KEPT
+
+
 def test_ranking_best_per_object_then_next_best_deterministic():
     pos = np.array(
         [[0, 0, 0], [0.05, 0, 0], [0.001, 0, 0], [0.2, 0, 0], [0.25, 0, 0], [0.5, 0, 0]], float
