@@ -91,8 +91,10 @@ def pose_error(a: np.ndarray, b: np.ndarray, point: np.ndarray) -> tuple[float, 
     return d, float(np.degrees(r))
 
 
-def predicted_candidates(board, world_T_board: np.ndarray, cfg: TrialConfig):
-    """Candidates on the board where the robot believes it is, both models' verdicts."""
+def predicted_candidates(board, world_T_board: np.ndarray, cfg: TrialConfig, obs=None, crop=None):
+    """Candidates on the board where the robot believes it is, both seal models' verdicts
+    (on the board's model there) and, for ``--model pointnet``, the network's (on the
+    observed cloud ``obs``, cropped to ``crop``)."""
     geom = board_geometry(board, world_T_board)
     cand = cell_candidates(board, geom, cfg.candidates, cfg.cells)
     g = cand.grasps
@@ -100,7 +102,36 @@ def predicted_candidates(board, world_T_board: np.ndarray, cfg: TrialConfig):
     ss = simsuction_seal(geom.geometry, g, board.cup).ok & free
     merged = Grasps(np.full(len(g), BASE_ID), g.position, g.rotation)
     dn = dexnet_seal(geom.merged, merged, board.cup).ok & free
-    return geom, cand, {"simsuction": ss, "dexnet": dn}
+    pred = {"simsuction": ss, "dexnet": dn}
+    if cfg.model == "pointnet":
+        pred["pointnet"] = pointnet_verdicts(obs, crop, g.position, board.cup, cfg) & free
+    return geom, cand, pred
+
+
+#: m: a candidate farther than this from every observed point gets no pointnet verdict
+#: (the camera did not see the spot: a hole, a shadow)
+POINTNET_NEAREST = 0.005
+
+
+def pointnet_verdicts(obs, crop, positions: np.ndarray, cup, cfg: TrialConfig) -> np.ndarray:
+    """bool (M,): the network's score at the observed point nearest each candidate is at
+    least ``cfg.pointnet_threshold``. The cloud is the head camera's, as the pick loop
+    gives it to the policy (normals from depth, the workspace crop), as one instance: the
+    network reads geometry only."""
+    from scipy.spatial import cKDTree
+
+    from deploy.pick import to_policy_observation
+    from policy.policies import PointNetPolicy
+
+    scorer = PointNetPolicy(checkpoint=cfg.checkpoint).scorer(cup)  # refused before motion
+    pobs = to_policy_observation(obs, np.ones(np.shape(obs.depth), np.int32), crop)
+    d, idx = cKDTree(pobs.points).query(np.asarray(positions, float))
+    near = d <= POINTNET_NEAREST
+    out = np.zeros(len(positions), bool)
+    if near.any():
+        s = scorer.score_points(pobs.points, pobs.normals, idx[near])
+        out[near] = s >= cfg.pointnet_threshold
+    return out
 
 
 def _plan(planner, q_now, q_home, p, a, cfg: TrialConfig, lift: bool):
@@ -201,7 +232,9 @@ def run_trial(
     t0 = time.perf_counter()
     obs = robot.observe()
     loc = locate_board(robot, board, cfg, truth, obs)
-    geom, cand, pred = predicted_candidates(board, loc.world_T_board, cfg)
+    geom, cand, pred = predicted_candidates(
+        board, loc.world_T_board, cfg, obs, robot.workspace.crop
+    )
     chosen = pred["simsuction"] | pred["dexnet"] if cfg.model == "both" else pred[cfg.model]
     order = np.nonzero(chosen)[0]
     if cfg.max_attempts:
@@ -269,7 +302,7 @@ def run_trial(
                     "loose": bool(loose),
                     "position_board": (to_board[:3, :3] @ p + to_board[:3, 3]).tolist(),
                     "approach_board": (to_board[:3, :3] @ R[:, 0]).tolist(),
-                    "predicted": {m: bool(pred[m][i]) for m in ("simsuction", "dexnet")},
+                    "predicted": {m: bool(v[i]) for m, v in pred.items()},
                     "executed": segs is not None,
                     "located": loc.how,
                 }

@@ -135,17 +135,18 @@ def _trials_markdown(summary: dict) -> str:
         rate = "-" if d["rate"] is None else f"{d['rate']:.2f} %"
         return f"{d['held']} / {d['predicted']} ({rate})"
 
+    names = {"dexnet": "DexNet", "simsuction": "Sim-Suction", "pointnet": "PointNet"}
+    models = [m for m in names if m in summary["table"]]
     lines = ["| model | predicted sealed | held | held rate |", "|---|---|---|---|"]
-    for m, name in (("dexnet", "DexNet"), ("simsuction", "Sim-Suction")):
+    for m in models:
         t = summary["table"][m]
         rate = "-" if t["rate"] is None else f"{t['rate']:.2f} %"
-        lines.append(f"| {name} | {t['predicted']} | {t['held']} | {rate} |")
-    lines += ["", "| cell | kind | DexNet held / predicted | Sim-Suction held / predicted |"]
-    lines.append("|---|---|---|---|")
+        lines.append(f"| {names[m]} | {t['predicted']} | {t['held']} | {rate} |")
+    head = " | ".join(f"{names[m]} held / predicted" for m in models)
+    lines += ["", f"| cell | kind | {head} |", "|---|---|" + "---|" * len(models)]
     for c in summary["cells"]:
-        lines.append(
-            f"| {c['label']} | {c['kind']} | {cell(c['dexnet'])} | {cell(c['simsuction'])} |"
-        )
+        row = " | ".join(cell(c[m]) for m in models)
+        lines.append(f"| {c['label']} | {c['kind']} | {row} |")
     lines.append(
         f"{summary['attempts']} attempts, {summary['not_executed']} not executed (no plan)"
     )
@@ -157,7 +158,11 @@ def _trials_markdown(summary: dict) -> str:
 def trial(
     robot: str = typer.Option("sim", help="sim (the twin) or ros2 (a Fetch over ROS 2)."),
     model: str = typer.Option(
-        "simsuction", help="Whose predicted-sealed candidates to try: simsuction, dexnet, both."
+        "simsuction",
+        help="Whose predicted-sealed candidates to try: simsuction, dexnet, pointnet, both.",
+    ),
+    checkpoint: Path = typer.Option(
+        None, help="pointnet's checkpoint (--model pointnet; default: the shipped one)."
     ),
     cup: str = typer.Option("bellows_15mm", help="Cup preset or YAML (the board it has)."),
     cells: str = typer.Option(None, help="Comma-separated cell labels (default: all)."),
@@ -199,6 +204,7 @@ def trial(
     cfg = TrialConfig(
         cup=cup,
         model=model,
+        checkpoint=None if checkpoint is None else str(checkpoint),
         cells=None if cells is None else tuple(c.strip() for c in cells.split(",") if c.strip()),
         candidates=CandidateConfig(spacing=spacing, tilts_deg=tilt_list),
         max_attempts=max_attempts,
@@ -206,6 +212,11 @@ def trial(
         placement=BoardPlacement(x, y, board_yaw),
     )
     check_output_file(log, "--log", overwrite=overwrite)
+    if cfg.model == "pointnet":  # a missing or wrong checkpoint is refused before the robot
+        from policy.policies import PointNetPolicy
+        from sim.suction.cup import load_cup
+
+        PointNetPolicy(checkpoint=cfg.checkpoint).scorer(load_cup(cfg.cup))
     cal = None if calibration is None else str(calibration)
     if robot == "sim":
         options = dict(

@@ -27,7 +27,7 @@ from testboard.compare import CandidateConfig
 ROBOT_GROUP = "sim_suction.testboard_robots"
 TOPIC_OUTCOME = "/attempt/outcome"
 
-MODELS = ("simsuction", "dexnet", "both")
+MODELS = ("simsuction", "dexnet", "pointnet", "both")
 LOCATE = ("tags", "nominal", "truth")
 
 
@@ -52,7 +52,13 @@ class TrialConfig:
     """One ``testboard trial`` run (logged whole as the run metadata ``testboard_trial``)."""
 
     cup: str = "bellows_15mm"
-    model: str = "simsuction"  #: whose predicted-sealed candidates run: simsuction|dexnet|both
+    #: whose predicted-sealed candidates run: simsuction | dexnet | pointnet | both (the two
+    #: seal models)
+    model: str = "simsuction"
+    checkpoint: str | None = None  #: pointnet's network (None: the shipped one)
+    #: pointnet predicts a seal where its score at the observed point under the candidate is
+    #: at least this (its label is the dataset's success, 0 or 1)
+    pointnet_threshold: float = 0.5
     cells: tuple[str, ...] | None = None  #: cell labels (None: all)
     candidates: CandidateConfig = field(
         default_factory=lambda: CandidateConfig(spacing=0.4, tilts_deg=(0.0,))
@@ -68,6 +74,13 @@ class TrialConfig:
     def __post_init__(self):
         if self.model not in MODELS:
             raise ConfigError(f"--model {self.model!r}: choose one of {', '.join(MODELS)}")
+        if self.checkpoint is not None and self.model != "pointnet":
+            raise ConfigError(
+                f"--checkpoint is pointnet's network; --model {self.model} has none "
+                "(add --model pointnet, or leave --checkpoint out)"
+            )
+        if not 0.0 <= self.pointnet_threshold <= 1.0:
+            raise ConfigError(f"pointnet_threshold {self.pointnet_threshold}: must be in [0, 1]")
         if self.locate not in LOCATE:
             raise ConfigError(f"--locate {self.locate!r}: choose one of {', '.join(LOCATE)}")
         if self.max_attempts < 0:
@@ -131,10 +144,15 @@ def trials_table(rows: list[dict]) -> dict:
     """Table II from trial attempts: per model, the executed attempts it predicted sealed
     and how many held; per cell the same."""
 
+    # pointnet's verdicts are in the rows of trials run with it
+    models = ("dexnet", "simsuction") + (
+        ("pointnet",) if any("pointnet" in r["predicted"] for r in rows) else ()
+    )
+
     def count(sel: list[dict]) -> dict:
         out = {}
-        for m in ("dexnet", "simsuction"):
-            mine = [r for r in sel if r["predicted"][m] and r.get("executed", True)]
+        for m in models:
+            mine = [r for r in sel if r["predicted"].get(m) and r.get("executed", True)]
             k = sum(1 for r in mine if r["success"])
             rate = 100.0 * k / len(mine) if mine else None
             out[m] = {"predicted": len(mine), "held": k, "rate": rate}

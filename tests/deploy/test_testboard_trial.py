@@ -113,6 +113,56 @@ def test_trial_logs_attempts_that_compare_and_report_read(board, twin, tmp_path)
     assert json.loads(res.stdout)["table"] == t
 
 
+def test_a_pointnet_trial_scores_the_observed_board(board, twin, tmp_path):
+    """``--model pointnet``: the network's verdict at the observed point under each
+    candidate (a tiny random network: what it predicts is arbitrary, that it reads the
+    cloud at the candidates is not). A threshold of 0 predicts every seen candidate
+    sealed, 1 (nearly) none; the verdicts are logged beside the seal models' and counted."""
+    from policy.pointnet import PointNetConfig, SetAbstractionConfig, build_model
+    from policy.pointnet.checkpoint import save_checkpoint
+
+    tiny = PointNetConfig(
+        name="tiny",
+        sa=(SetAbstractionConfig(128, 0.02, 16, (16,)), SetAbstractionConfig(32, 0.1, 16, (32,))),
+        fp=((32,), (16,)),
+        head=(16,),
+    )
+    ckpt = save_checkpoint(
+        tmp_path / "tiny.pt",
+        build_model(tiny, seed=0),
+        board.cup,
+        "ideal",
+        dataset=dict(points_per_crop=4000),
+    )
+    cells = ("r1", "a3")
+    base = dict(
+        model="pointnet",
+        checkpoint=str(ckpt),
+        cells=cells,
+        candidates=CandidateConfig(spacing=1.0, tilts_deg=(0.0,)),
+        locate="truth",
+        hold_s=0.2,
+    )
+    out = run_trial(
+        twin,
+        board,
+        TrialConfig(**base, pointnet_threshold=0.0),
+        tmp_path / "pn.mcap",
+        truth=twin.board_truth,
+    )
+    rows = read_trial_attempts(tmp_path / "pn.mcap")
+    assert [r["cell"] for r in rows] == list(cells)  # both centres seen, both tried
+    assert all(r["predicted"]["pointnet"] for r in rows)
+    assert set(rows[0]["predicted"]) == {"simsuction", "dexnet", "pointnet"}
+    assert out["table"]["pointnet"]["predicted"] == 2
+    with pytest.raises(ConfigError, match="predicted sealed by pointnet"):
+        cfg = TrialConfig(**base, pointnet_threshold=1.0)
+        run_trial(twin, board, cfg, tmp_path / "none.mcap", truth=twin.board_truth)
+    assert not (tmp_path / "none.mcap").exists()
+    with pytest.raises(ConfigError, match="--model pointnet"):
+        TrialConfig(model="dexnet", checkpoint=str(ckpt))
+
+
 def test_unreachable_board_is_refused(board, twin, tmp_path):
     cfg = TrialConfig(locate="nominal", placement=BoardPlacement(1.5, 0.0, 0.0), cells=("r1",))
     with pytest.raises(ConfigError, match="out of the arm's reach"):
@@ -128,6 +178,9 @@ def test_unreachable_board_is_refused(board, twin, tmp_path):
         (["--locate", "guess"], "--locate"),
         (["--board-xy", "a,b"], "--board-xy"),
         (["--cup", "bellows_99mm"], "bellows_99mm"),
+        (["--model", "dexnet", "--checkpoint", "net.pt"], "--model pointnet"),
+        (["--model", "pointnet", "--checkpoint", "missing.pt"], "missing.pt"),
+        (["--model", "pointnet"], "shipped checkpoint"),
     ],
 )
 def test_cli_trial_bad_input(args, message, tmp_path):
