@@ -409,6 +409,7 @@ def run_picks(
         cleared=res.cleared,
         remaining=res.remaining,
         given_up=res.given_up,
+        left={str(k): v for k, v in res.left.items()},
         stopped=res.stopped,
         prompt=prompt,
         search=search,

@@ -127,6 +127,10 @@ class RunResult:
     seconds: float
     stopped: str = ""  #: why the run ended before the table was clear (e.g. nothing reachable)
     given_up: list[int] = field(default_factory=list)  #: objects left after repeated failures
+    #: each object left (twin: its true id) -> why: given up after failed attempts, no grasp
+    #: of it could be planned (the first planner reason), or never a target (hidden under
+    #: others, or not segmented as an object)
+    left: dict[int, str] = field(default_factory=dict)
 
     @property
     def successes(self) -> int:
@@ -247,6 +251,7 @@ def pick_all(
     cleared = False
     stopped_reason = ""
     given_up: set[int] = set()
+    unplannable: dict[int, str] = {}
     while max_attempts is None or len(attempts) < max_attempts:
         rec = attempt(
             robot, cup, cfg, policy, planner, segmenter, crop, len(attempts), memory, oracle
@@ -263,6 +268,7 @@ def pick_all(
         if rec.planned is None:  # nothing moved: not an attempt; no visible target is reachable
             log.warning("stopping: %s", rec.reason)
             stopped_reason = rec.reason
+            unplannable = rec.details.get("unplannable", {})
             break
         attempts.append(rec)
         if rec.success:
@@ -291,7 +297,35 @@ def pick_all(
         time.perf_counter() - t_run,
         stopped_reason,
         sorted(given_up),
+        left_reasons(remaining, attempts, given_up, unplannable, stopped_reason),
     )
+
+
+def left_reasons(
+    remaining: list[int],
+    attempts: list[AttemptRecord],
+    given_up: set[int],
+    unplannable: dict[int, str],
+    stopped: str,
+) -> dict[int, str]:
+    """Why each object ``remaining`` at the end was left (see :attr:`RunResult.left`)."""
+    failed: dict[int, int] = {}
+    for a in attempts:
+        if not a.success:
+            failed[a.object_id] = failed.get(a.object_id, 0) + 1
+    out = {}
+    for o in remaining:
+        if o in given_up:
+            out[o] = f"given up after {failed.get(o, 0)} failed attempts"
+        elif o in unplannable:
+            out[o] = f"unplannable: {unplannable[o]}"
+        elif stopped.startswith("attempt budget"):
+            out[o] = "attempt budget used up"
+        elif o in failed:
+            out[o] = f"failed {failed[o]} attempts, then the run ended ({stopped})"
+        else:
+            out[o] = "never a target (hidden under others, or not segmented)"
+    return out
 
 
 def first_look(
@@ -498,6 +532,7 @@ def attempt(
         )
         timings["infer"] += time.perf_counter() - t
         t = time.perf_counter()
+        unplannable: dict[int, str] = {}
         plan, chosen, why = plan_first(
             planner,
             q_now,
@@ -508,6 +543,7 @@ def attempt(
             cfg.top_k,
             cfg.per_object,
             held,
+            unplannable,
         )
         timings["plan"] += time.perf_counter() - t
         if plan is not None:
@@ -532,11 +568,18 @@ def attempt(
     if plan is None:
         n_obj = len(set(grasps.object_id.tolist()))
         first = why[0] if why else "no candidates"
-        return _not_moved(
+        rec = _not_moved(
             f"plan failed ({first}; {len(why)} grasps on {n_obj} visible objects tried)",
             timings,
             base,
         )
+        # per object of this frame (twin: the true object under it), why none of its
+        # grasps could be planned
+        truth = None if oracle is None else oracle.truth_masks()
+        rec.details["unplannable"] = {
+            credited_object(truth, labels, iid): r for iid, r in unplannable.items()
+        }
+        return rec
     timings["plan_chosen"] = plan.seconds
     for name, seg in plan.segments.items():  # planned segment durations (replay splits by them)
         timings[f"seg_{name}"] = seg.duration
@@ -650,12 +693,14 @@ def plan_first(
     top_k: int | None,
     per_object: int | None = None,
     held: dict[int, np.ndarray] | None = None,
+    reasons: dict[int, str] | None = None,
 ):
     """The first of the ranked ``grasps`` that can be planned (the paper's next-best order),
     trying ``top_k`` at most (None: all) and ``per_object`` at most on one object (an object
     out of reach would otherwise use up the whole list): (plan, its index, the reasons the
     ones tried before failed); (None, -1, reasons) if none. ``held``: each object's observed
-    points, checked against the scene while carried."""
+    points, checked against the scene while carried; ``reasons``, when given, gets each
+    tried object's first failure reason."""
     why: list[str] = []
     tried: dict[int, int] = {}
     for i in range(len(grasps)):
@@ -678,4 +723,6 @@ def plan_first(
         if isinstance(res, PickPlan):
             return res, i, why
         why.append(res.reason)
+        if reasons is not None:
+            reasons.setdefault(oid, res.reason)
     return None, -1, why

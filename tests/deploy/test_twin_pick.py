@@ -104,6 +104,9 @@ def test_seal_broken_mid_lift_is_detected_and_logged(tmp_path):
     # give_up_after=1: an object that failed once is left, never tried again
     ids = [a.object_id for a in res.attempts]
     assert len(set(ids)) == len(ids) and set(res.given_up) == set(ids)
+    # the run-end rule: every object left has its logged reason
+    assert set(res.left) == set(res.remaining) and set(ids) <= set(res.left)
+    assert all(res.left[o] == "given up after 1 failed attempts" for o in ids), res.left
     sealed_then_broke = [
         a for a in res.attempts if a.reason in ("seal broke during the lift", "object did not rise")
     ]
@@ -221,6 +224,23 @@ def test_loads_finds_the_object_under_another():
     assert ld[4] >= 10 and ld[5] == 0
 
 
+def test_left_objects_say_why():
+    from deploy.pick import left_reasons
+
+    why = left_reasons(
+        [1, 2, 3, 4],
+        [],
+        given_up=set(),
+        unplannable={2: "pre-grasp unreachable"},
+        stopped="plan failed (pre-grasp unreachable; 5 grasps on 1 visible objects tried)",
+    )
+    assert why[2] == "unplannable: pre-grasp unreachable"
+    assert why[1] == why[3] == why[4] == "never a target (hidden under others, or not segmented)"
+    assert left_reasons([5], [], set(), {}, "attempt budget of 3 used up")[5] == (
+        "attempt budget used up"
+    )
+
+
 def test_plan_first_caps_the_tries_per_object(twin):
     planner = Planner(twin.kinematics, twin.limits)
     top = frame_from_approach(np.array([[0.0, 0.0, -1.0]] * 4))
@@ -252,8 +272,10 @@ def test_an_observation_is_given_up_only_after_every_object_was_tried(twin):
     cfg = PickConfig()
     plan, i, why = plan_first(planner, *args, drop, cfg.top_k, cfg.per_object)
     assert plan is not None and i == len(ids) - 1 and len(why) == 45
-    plan, i, why = plan_first(planner, *args, drop, 40, cfg.per_object)
+    reasons: dict[int, str] = {}
+    plan, i, why = plan_first(planner, *args, drop, 40, cfg.per_object, reasons=reasons)
     assert plan is None and len(why) == 40
+    assert sorted(reasons) == list(range(100, 108)) and all(reasons.values())  # first reasons
 
 
 def test_video_of_the_twin(twin, tmp_path):
