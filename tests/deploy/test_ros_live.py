@@ -78,7 +78,9 @@ class TwinNodeProcess:
 
     def kill(self) -> None:
         self.proc.kill()
-        self.proc.wait(10)
+        # SIGKILL is at once, but the reaping waited over 10 s on a machine running four
+        # other simulations (a process in uninterruptible I/O dies when it leaves it)
+        self.proc.wait(60)
 
     def stop(self) -> None:
         if self.proc.poll() is None:
