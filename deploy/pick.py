@@ -65,6 +65,10 @@ class PickConfig:
     load_points: int = 10  #: an object with this many 5 mm voxels of others on top is loaded
     min_points: int = 60  #: an instance with fewer visible points is not a target
     lift_check: float = 0.05  #: m the held object must have risen
+    #: a seal whose strain (:meth:`deploy.types.Robot.seal_strain`) passes this during the
+    #: lift is slipping: the object is set down where it was, not dropped from the height
+    #: it reached (None: never; a robot without a strain reading never detects a slip)
+    slip_strain: float | None = 0.8
     layer: LayerConfig = field(default_factory=lambda: LayerConfig(min_score=0.2))
     #: where no grasp of ``layer`` can be planned: more candidates, a tighter safety margin
     fallback_layer: LayerConfig | None = field(
@@ -589,7 +593,9 @@ def attempt(
         oracle.mark_grasp(grasps.position[chosen], grasps.rotation[chosen][:, 0])
     t_start = robot.now()
     t = time.perf_counter()
-    outcome = execute_pick(robot, plan.segments, planner, cfg.lift_check, oracle, oid)
+    outcome = execute_pick(
+        robot, plan.segments, planner, cfg.lift_check, oracle, oid, cfg.slip_strain
+    )
     timings["execute"] = time.perf_counter() - t
     planned = JointTrajectory.concat(list(plan.segments.values()))
     moved = [e for e in outcome.executed if len(e)]
@@ -625,17 +631,25 @@ def execute_pick(
     lift_check: float = 0.05,
     oracle: TwinOracle | None = None,
     object_id: int = -1,
+    slip_strain: float | None = None,
 ) -> PickOutcome:
     """The one execute sequence of a planned pick (the loop's and ``deploy replay
     --execute``'s): transit, vacuum on, approach, a moment for the vacuum to build up,
     lift, check the seal (and with ``oracle`` that the object rose ``lift_check`` m),
-    carry to the drop point, release, and back home from wherever the arm stopped."""
+    carry to the drop point, release, and back home from wherever the arm stopped.
+    With ``slip_strain``, a seal that strains past it during the lift stops the lift: the
+    object goes back down to where it was grasped and is released there ("seal slipping:
+    set down")."""
     executed: list[JointTrajectory] = []
 
-    def run(name: str) -> ExecResult:
-        ex = robot.execute(segments[name])
+    def run(name: str, until=None) -> ExecResult:
+        ex = robot.execute(segments[name], until)
         executed.append(ex.executed)
         return ex
+
+    def slipping() -> bool:
+        s = robot.seal_strain()
+        return s is not None and s > slip_strain
 
     ex = run("transit")
     if not ex.completed:
@@ -647,8 +661,16 @@ def execute_pick(
         robot.wait(0.3)  # let the vacuum build up on the surface
     sealed = robot.vacuum_sealed()
     start_z = None if oracle is None else oracle.object_z(object_id)
-    run("lift")
-    if not sealed:
+    lift = run("lift", slipping if sealed and slip_strain is not None else None)
+    if sealed and not lift.completed and lift.reason.startswith("stopped by the monitor"):
+        # back down the way it came, to where the seal formed, and let go there
+        down = planner.segment(robot.joint_positions(), segments["lift"].positions[0])
+        executed.append(robot.execute(down).executed)
+        robot.set_vacuum(False)
+        robot.wait(0.2)
+        run("lift")  # the cup, empty, straight back up out of the pile
+        reason = "seal slipping: set down"
+    elif not sealed:
         reason = "no seal"
     elif not robot.vacuum_sealed():
         reason = "seal broke during the lift"

@@ -7,6 +7,7 @@ frame of DESIGN.md (z up, quaternions wxyz). ROS messages and MCAP are a boundar
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Protocol
 
@@ -129,14 +130,23 @@ class Robot(Protocol):
 
     def joint_positions(self) -> np.ndarray: ...
 
-    def execute(self, traj: JointTrajectory) -> ExecResult:
+    def execute(self, traj: JointTrajectory, until: Callable[[], bool] | None = None) -> ExecResult:
         """Follow ``traj``; refuse it before any motion when
-        :func:`deploy.planning.limits.check_trajectory` does (the one check, from the state now)."""
+        :func:`deploy.planning.limits.check_trajectory` does (the one check, from the state
+        now). ``until``: polled while it runs; once it returns True the robot holds where
+        it is and the result is not completed (reason "stopped by the monitor")."""
         ...
 
     def set_vacuum(self, on: bool) -> None: ...
 
     def vacuum_sealed(self) -> bool: ...
+
+    def seal_strain(self) -> float | None:
+        """How close the held seal is to breaking, 0 (unloaded) to 1 (breaking), or None
+        where the gripper reports no such reading or nothing is held. The twin: the
+        suction joint's stretch or bend over its break threshold. A real gripper: its
+        vacuum level, between the sealed and the leak levels."""
+        ...
 
     def vacuum_events(self, since: float) -> list[VacuumEvent]:
         """Commands and seal changes at or after robot time ``since`` (s, ``t`` absolute)."""

@@ -456,8 +456,9 @@ class SimFetch:
     def joint_positions(self) -> np.ndarray:
         return np.asarray(self.robot.get_qpos())[self._arm_idx].astype(float)
 
-    def execute(self, traj: JointTrajectory) -> ExecResult:
-        """Follow ``traj`` (refused before any motion if it breaks a limit)."""
+    def execute(self, traj: JointTrajectory, until=None) -> ExecResult:
+        """Follow ``traj`` (refused before any motion if it breaks a limit); ``until`` is
+        polled after every physics step (:meth:`deploy.types.Robot.execute`)."""
         try:
             check_trajectory(traj, self.limits, start=self.joint_positions())
         except LimitError as e:
@@ -482,10 +483,14 @@ class SimFetch:
                 j.set_drive_target(qk)
                 j.set_drive_velocity_target(vk)
             self._step()
-            if k % self.cfg.record_every == 0 or k == n - 1:
+            if until is not None and until():
+                completed, reason = False, "stopped by the monitor"
+            if k % self.cfg.record_every == 0 or k == n - 1 or not completed:
                 rec_t.append(self.sim_time - t0)
                 rec_q.append(self.joint_positions())
                 rec_v.append(np.asarray(self.robot.get_qvel())[self._arm_idx])
+            if not completed:
+                break
         if not completed:  # hold where the arm is, at once
             self._target[self._arm_idx] = self.joint_positions()
             self._apply_targets(self._target, np.zeros_like(self._target))
@@ -538,6 +543,13 @@ class SimFetch:
         while the vacuum is on."""
         held = self.joint is not None and self.joint.attached
         return held or (self.vacuum_on and bool(self._pictures))
+
+    def seal_strain(self) -> float | None:
+        """The held seal's strain (:meth:`sim.suction.dynamics.SuctionJoint.strain`), None
+        when nothing is held."""
+        if self.joint is None or not self.joint.attached:
+            return None
+        return self.joint.strain()
 
     def vacuum_events(self, since: float) -> list[VacuumEvent]:
         return [e for e in self.vacuum_log if e.t >= since]

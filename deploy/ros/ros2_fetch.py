@@ -665,7 +665,7 @@ class Ros2Fetch:
         future.add_done_callback(lambda _f: done.set())
         return done.wait(timeout_s) or future.done()
 
-    def _wait_result(self, future: Any, duration: float) -> str:
+    def _wait_result(self, future: Any, duration: float, until=None) -> str:
         """Wait for a goal's result: "" once it came, else why it did not. The deadline,
         ``duration + result_margin_s``, runs on the robot's clock (the stamps of its joint
         states: a twin slower than real time gets its sim time), within ten times that in
@@ -679,6 +679,8 @@ class Ros2Fetch:
             t0 = self._js_stamp
         wall_deadline = time.monotonic() + 10 * allowed  # a twin 10x slower than real time
         while not done.wait(0.02):
+            if until is not None and until():
+                return "stopped by the monitor"
             with self._lock:
                 stamp, seen = self._js_stamp, self._js_wall
             now = time.monotonic()
@@ -792,7 +794,7 @@ class Ros2Fetch:
                 )
             time.sleep(0.005)
 
-    def _send(self, client: Any, traj: JointTrajectory) -> ExecResult:
+    def _send(self, client: Any, traj: JointTrajectory, until=None) -> ExecResult:
         cfg, names = self.cfg, list(traj.joint_names)
         self._check_spinning()
         if not client.wait_for_server(timeout_sec=cfg.server_timeout_s):
@@ -816,7 +818,7 @@ class Ros2Fetch:
                 self._goals[id(handle)] = handle
             try:
                 res = handle.get_result_async()
-                late = self._wait_result(res, traj.duration)
+                late = self._wait_result(res, traj.duration, until)
                 if late:
                     handle.cancel_goal_async()
                     return self._result(names, False, f"{late}: goal cancelled")
@@ -843,15 +845,22 @@ class Ros2Fetch:
         executed = trajectory_from_samples(names, [s for s, _ in rec][: len(samples)], samples)
         return ExecResult(executed=executed, completed=completed, reason=reason)
 
-    def execute(self, traj: JointTrajectory) -> ExecResult:
+    def execute(self, traj: JointTrajectory, until=None) -> ExecResult:
         """Run ``traj`` (arm + torso) on the controller; refused (completed=False, nothing
         sent) where the twin refuses it: :func:`deploy.planning.limits.check_trajectory` against
-        the robot description, from the current joint state."""
+        the robot description, from the current joint state. ``until`` is polled every
+        20 ms while the goal runs; once it is True the goal is cancelled."""
         try:
             check_trajectory(traj, self.limits, start=self.joint_positions())
         except LimitError as e:
             return ExecResult(empty_trajectory(traj.joint_names), completed=False, reason=str(e))
-        return self._send(self._arm, traj)
+        return self._send(self._arm, traj, until)
+
+    def seal_strain(self) -> float | None:
+        """None: the Fetch interface here reports the seal as sensed or not
+        (``vacuum_state_topic``, std_msgs/Bool), no vacuum level, so slips are not
+        detected on a real robot yet."""
+        return None
 
     def set_vacuum(self, on: bool) -> None:
         """Command the vacuum (std_msgs/Bool on the command topic)."""

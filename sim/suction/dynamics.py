@@ -127,10 +127,8 @@ class SuctionJoint:
         """World pose of the contact frame on the object."""
         return self.obj.pose * self.in_obj
 
-    def check(self) -> int:
-        """OK while sealed; BROKE_FORCE / BROKE_BEND (and the drive removed) once it breaks."""
-        if not self.attached:
-            return BROKE_FORCE
+    def _deformation(self) -> tuple[float, float]:
+        """(stretch m, bend angle rad) of the seal now."""
         attach = self.attachment()
         cup_frame = self.cup_entity.pose * self.in_cup
         d = np.asarray(attach.p - cup_frame.p, float)
@@ -140,7 +138,24 @@ class SuctionJoint:
         # into the object (along < 0) compresses the bellows and does not break it
         stretch = float(np.sqrt(max(along, 0.0) ** 2 + max(d @ d - along * along, 0.0)))
         rel = cup_frame.inv() * attach
-        angle = 2 * np.arccos(np.clip(abs(rel.q[0]), 0, 1))
+        return stretch, float(2 * np.arccos(np.clip(abs(rel.q[0]), 0, 1)))
+
+    def strain(self) -> float:
+        """How close the seal is to breaking: the larger of its stretch and its bend over
+        what breaks it (0: unloaded, 1: breaks). What a vacuum sensor reads as the pressure
+        rising while the lip deforms and starts to leak. 1 once broken."""
+        if not self.attached:
+            return 1.0
+        stretch, angle = self._deformation()
+        return max(
+            stretch / self.max_stretch, angle / (self.cup.bend_angle + self.lift.bend_margin)
+        )
+
+    def check(self) -> int:
+        """OK while sealed; BROKE_FORCE / BROKE_BEND (and the drive removed) once it breaks."""
+        if not self.attached:
+            return BROKE_FORCE
+        stretch, angle = self._deformation()
         if stretch > self.max_stretch or angle > self.cup.bend_angle + self.lift.bend_margin:
             self.release()
             return BROKE_FORCE if stretch > self.max_stretch else BROKE_BEND

@@ -98,7 +98,8 @@ def test_seal_broken_mid_lift_is_detected_and_logged(tmp_path):
     with TrialLogger(
         log_path, dict(level="1", num_objects=len(robot.objects), policy="analytic")
     ) as lg:
-        cfg = PickConfig(max_attempts=3, give_up_after=1)
+        # without slip detection: the seal breaks and the object falls back
+        cfg = PickConfig(max_attempts=3, give_up_after=1, slip_strain=None)
         res = pick_all(robot, robot.cup, cfg, on_attempt=lg.write, oracle=robot)
     assert res.attempts and not any(a.success for a in res.attempts)
     # give_up_after=1: an object that failed once is left, never tried again
@@ -116,6 +117,28 @@ def test_seal_broken_mid_lift_is_detected_and_logged(tmp_path):
     assert True in flags and flags.index(True) < len(flags) - 1 and not flags[-1]
     back = read_trials(log_path)
     assert back.intact and [x.reason for x in back.attempts] == [x.reason for x in res.attempts]
+
+
+def test_a_slipping_seal_sets_the_object_down():
+    """The same heavy objects with slip detection (the default): the lift stops once the
+    seal's strain passes 0.8, the object goes back down and is let go where it was, and
+    the vacuum is switched off with the seal still on (it never broke)."""
+    from deploy.robot.twin import SimFetch, TwinConfig
+
+    robot = SimFetch(TwinConfig(seed=1, num_objects=3, level="1"))
+    for o in robot.objects.values():
+        body = o.entity.find_component_by_type(sapien.physx.PhysxRigidDynamicComponent)
+        body.set_mass(6.0)
+    z0 = {oid: robot.object_z(oid) for oid in robot.objects}
+    res = pick_all(robot, robot.cup, PickConfig(max_attempts=2, give_up_after=1), oracle=robot)
+    set_down = [a for a in res.attempts if a.reason == "seal slipping: set down"]
+    assert set_down, [a.reason for a in res.attempts]
+    for a in set_down:
+        assert abs(robot.object_z(a.object_id) - z0[a.object_id]) < 0.01
+        # sealed, and the next event is the vacuum switched off: let go, never broken
+        ev = [(e.on, e.sealed) for e in a.vacuum]
+        k = ev.index((True, True))
+        assert ev[k + 1][0] is False, ev
 
 
 def test_pick_all_clears_a_small_scene_logs_mcap_and_reports(tmp_path):
