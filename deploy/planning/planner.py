@@ -89,6 +89,34 @@ class CollisionScene:
         return found.any(axis=1)
 
 
+def _self_pairs() -> tuple[np.ndarray, np.ndarray, list[str]]:
+    """Index pairs of the arm's spheres on links two or more apart along the chain (a
+    link and its neighbours overlap at their joints by construction), and the spheres'
+    link names."""
+    links = list(ARM_SPHERES)
+    names = [ln for ln, (offs, _) in ARM_SPHERES.items() for _ in offs]
+    li = np.array([links.index(n) for n in names])
+    i, j = np.nonzero(np.triu(np.abs(li[:, None] - li[None]) >= 2))
+    return i, j, names
+
+
+SELF_I, SELF_J, SELF_NAMES = _self_pairs()
+
+
+def self_collision(c: np.ndarray, r: np.ndarray, slack: float = 0.0) -> str | None:
+    """Why the arm hits itself at any of the sampled configurations (sphere centres ``c``
+    (N,S,3), radii ``r`` (N,S)), or None. Only the arm's own links are modelled: its
+    spheres against those of links two or more apart (mplib checks the whole robot's
+    meshes; the torso, base and head are not in this model yet). On 15,306 configurations
+    of logged bin plans no such pair overlapped, nor at the tuck and rest poses."""
+    d = np.linalg.norm(c[:, SELF_I] - c[:, SELF_J], axis=-1)
+    hit = d < r[:, SELF_I] + r[:, SELF_J] - slack
+    if not hit.any():
+        return None
+    k = int(np.argwhere(hit)[0][1])
+    return f"{SELF_NAMES[SELF_I[k]]} would hit {SELF_NAMES[SELF_J[k]]} (self-collision)"
+
+
 def held_volume(points: np.ndarray, step: float = 0.015, pad: float = 0.01) -> np.ndarray:
     """Points filling the box around an object's observed points (world axes, padded by
     ``pad``): what a carried object may occupy. The camera sees one side of it; the hidden
@@ -245,6 +273,9 @@ class Planner:
         q = traj.positions[:: max(1, len(traj) // 25)]
         c, r = self.sphere_centres(q)
         names = [ln for ln, (offs, _) in ARM_SPHERES.items() for _ in offs]
+        why = self_collision(c, r)
+        if why is not None:
+            return why
         keep = np.array(
             [not (skip_tool and n in ("gripper_link", "wrist_roll_link")) for n in names]
         )
