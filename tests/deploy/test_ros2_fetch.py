@@ -284,7 +284,7 @@ class _Offline(Ros2Fetch):
     def joint_positions(self):
         return self._q
 
-    def _send(self, client, traj):
+    def _send(self, client, traj, until=None):
         self.sent.append(traj)
         return ExecResult(traj, True, "")
 
