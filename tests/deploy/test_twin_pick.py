@@ -280,24 +280,25 @@ def test_plan_first_caps_the_tries_per_object(twin):
 
 
 def test_an_observation_is_given_up_only_after_every_object_was_tried(twin):
-    """Nine objects out of reach rank above the one in reach: the loop's default (no cap on
-    the grasps tried) reaches it; the earlier cap of 40 tries at 5 per object ended the
-    observation after eight objects, with the reachable one never tried."""
+    """Nine objects out of reach rank above the one in reach. The loop's default has no
+    cap on the grasps tried (``top_k`` None), so it reaches that one; a cap (the earlier
+    40 tries at 5 per object ended an observation after eight objects) stops before it.
+    One grasp per object here, to keep the failing IK searches few."""
+    assert PickConfig().top_k is None
     planner = Planner(twin.kinematics, twin.limits)
     oid = next(iter(twin.objects))
     p_obj = twin.object_positions()[oid]
-    far = [[1.6 + 0.02 * j, 0.1 * (k - 2), 0.05] for j in range(9) for k in range(5)]
-    ids = [100 + j for j in range(9) for _ in range(5)] + [oid]
+    far = [[1.6 + 0.02 * j, 0.1 * (j % 5 - 2), 0.05] for j in range(9)]
+    ids = [100 + j for j in range(9)] + [oid]
     top = frame_from_approach(np.array([[0.0, 0.0, -1.0]] * len(ids)))
     g = Grasps(ids, [*far, [p_obj[0], p_obj[1], 0.04]], top)
     args = (twin.joint_positions(), twin.home, g, CollisionScene(np.zeros((0, 3))))
     drop = np.array(twin.cfg.drop_xyz)
-    cfg = PickConfig()
-    plan, i, why = plan_first(planner, *args, drop, cfg.top_k, cfg.per_object)
-    assert plan is not None and i == len(ids) - 1 and len(why) == 45
+    plan, i, why = plan_first(planner, *args, drop, None, 1)
+    assert plan is not None and i == len(ids) - 1 and len(why) == 9
     reasons: dict[int, str] = {}
-    plan, i, why = plan_first(planner, *args, drop, 40, cfg.per_object, reasons=reasons)
-    assert plan is None and len(why) == 40
+    plan, i, why = plan_first(planner, *args, drop, 8, 1, reasons=reasons)
+    assert plan is None and len(why) == 8
     assert sorted(reasons) == list(range(100, 108)) and all(reasons.values())  # first reasons
 
 
