@@ -127,7 +127,7 @@ def replay_log(path, execute: bool = False, top: int = 5) -> dict:
         if not rec.success and rec.chosen >= 0:
             memory.failures.append((rec.candidate_positions[rec.chosen].copy(), rec.object_id))
         if twin is not None and rec.planned is not None:
-            row["replayed_success"] = _re_execute(twin, planner, rec)
+            row["replayed_success"] = _re_execute(twin, planner, rec, pick_cfg)
         rows.append(row)
     n_same = sum(r.get("same_ranking", False) for r in rows)
     return dict(
@@ -153,15 +153,24 @@ def same_top(objs_a, pos_a, objs_b, pos_b, top: int, atol: float = 1e-4) -> bool
     )
 
 
-def _re_execute(twin, planner, rec) -> bool | None:
+def _re_execute(twin, planner, rec, pick_cfg) -> bool | None:
     """The logged plan executed again on a fresh twin of the run, by the loop's own
-    sequence (:func:`deploy.pick.execute_pick`)."""
+    sequence (:func:`deploy.pick.execute_pick`) and the run's lift check and slip
+    threshold (logs before slip detection read the default)."""
     from deploy.pick import execute_pick
 
     segs = _split(rec.planned, rec.timings)
     if not segs:
         return None
-    return execute_pick(twin, segs, planner, oracle=twin, object_id=rec.object_id).success
+    return execute_pick(
+        twin,
+        segs,
+        planner,
+        pick_cfg.lift_check,
+        oracle=twin,
+        object_id=rec.object_id,
+        slip_strain=pick_cfg.slip_strain,
+    ).success
 
 
 def logged_run(meta: dict, path):
