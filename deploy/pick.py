@@ -656,7 +656,12 @@ def execute_pick(
         return PickOutcome(executed, False, f"transit: {ex.reason}")
     success, reason = False, "ok"
     robot.set_vacuum(True)
-    run("approach")
+    ex = run("approach")
+    if not ex.completed:  # refused or stopped: say so, not "no seal"
+        robot.set_vacuum(False)
+        back = planner.segment(robot.joint_positions(), np.array(robot.workspace.home))
+        executed.append(robot.execute(back).executed)
+        return PickOutcome(executed, False, f"approach: {ex.reason}")
     if not robot.vacuum_sealed():
         robot.wait(0.3)  # let the vacuum build up on the surface
     sealed = robot.vacuum_sealed()

@@ -357,7 +357,7 @@ def train_cmd(
         else:
             typer.echo(
                 f"epoch {m.epoch}: train MSE {m.train_loss:.4f}, validation MSE "
-                f"{m.val_mse:.4f}, top precision {m.val_precision:.3f} "
+                f"{m.val_mse:.4f}, top precision {m.val_precision:.3f}, AUC {m.val_auc:.3f} "
                 f"({res.train_scenes} train / {len(res.val_scenes)} validation scenes)"
             )
         typer.echo(

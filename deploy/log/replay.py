@@ -22,14 +22,18 @@ def _split(planned, timings: dict) -> dict:
     from deploy.types import JointTrajectory
 
     out, t0 = {}, 0.0
+    tol = 1e-6  # s: the boundaries are sums of durations, the times a concatenation's
     for name in SEGMENTS:
         d = timings.get(f"seg_{name}")
         if d is None:
             return {}
-        sel = (planned.times >= t0 - 1e-9) & (planned.times <= t0 + d + 1e-9)
+        sel = (planned.times >= t0 - tol) & (planned.times <= t0 + d + tol)
+        # the chained sample at the boundary starts the segment at 0 exactly (a rounding
+        # of -3e-11 s made the twin refuse every re-executed approach)
+        times = np.maximum(planned.times[sel] - t0, 0.0)
         out[name] = JointTrajectory(
             planned.joint_names,
-            planned.times[sel] - t0,
+            times,
             planned.positions[sel],
             planned.velocities[sel],
             planned.accelerations[sel],

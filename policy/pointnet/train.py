@@ -21,6 +21,7 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from torch import nn
 import torch.distributed as dist
 
 from policy.pointnet.checkpoint import (
@@ -46,6 +47,7 @@ METRIC_FIELDS = (
     "train_loss",
     "val_mse",
     "val_precision",
+    "val_auc",
     "seconds",
 )
 #: TrainConfig fields a resumed run may change (the rest must match the checkpoint's run)
@@ -74,6 +76,9 @@ class TrainConfig:
     bn_decay: float = 0.5  #: BatchNorm momentum factor every ``decay_every`` epochs
     decay_every: int = 20  #: epochs between decay steps
     precision_top: float = 0.01  #: validation precision over this top-scored share of a crop
+    #: training crops whose BatchNorm statistics the saved network keeps, measured after
+    #: each epoch with the weights frozen (0: keep the running averages of training)
+    bn_crops: int = 64
 
     def __post_init__(self):
         object.__setattr__(self, "data", tuple(str(d) for d in self.data))
@@ -90,6 +95,10 @@ class TrainConfig:
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v < 1:
                 raise ConfigError(f"{opt} {v!r}: must be an integer >= 1")
+        if isinstance(self.bn_crops, bool) or not isinstance(self.bn_crops, int):
+            raise ConfigError(f"bn_crops {self.bn_crops!r}: an integer >= 0")
+        if self.bn_crops < 0:
+            raise ConfigError(f"bn_crops {self.bn_crops}: an integer >= 0")
         if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
             raise ConfigError(f"seed {self.seed!r}: seeds are integers >= 0")
         if not (math.isfinite(self.lr) and self.lr > 0):
@@ -141,6 +150,7 @@ class EpochMetrics:
     train_loss: float  #: mean MSE over the epoch's training crops
     val_mse: float  #: MSE over every point of the validation crops
     val_precision: float  #: share of the top-scored points of a crop with label > 0.5
+    val_auc: float  #: how often a validation point labelled 1 outranks one labelled 0
     seconds: float  #: wall time of the epoch
 
 
@@ -249,13 +259,56 @@ def _check_resumable(cfg: TrainConfig, record: dict, path: Path, ids: list[str])
         )
 
 
-def _evaluate(model, ds: SceneCrops | None, cfg: TrainConfig, device) -> tuple[float, float]:
-    """(MSE over all points, mean top-scored precision) of the validation crops."""
+def population_bn_stats(model, ds: SceneCrops, indices: np.ndarray, cfg: TrainConfig, ctx, device):
+    """Replace every BatchNorm's running statistics by the mean of its batch statistics
+    over the crops ``indices`` of ``ds``, the weights frozen and dropout off (what the
+    network sees in eval mode), in batches of ``cfg.batch`` shared over the processes.
+
+    The running averages of training are not fit for inference here: PointNet++ starts
+    its BatchNorm momentum at 0.5, so they hold the last two or three batches of four
+    crops, whose statistics differ widely (a crop of bin wall, one of objects). The first
+    network trained on them ranked held-out points backwards in eval mode (AUC 0.28) that
+    it ranked well with these statistics (0.89). torch.optim.swa_utils.update_bn does
+    this for a model of one input; this network takes two, and its dropout must be off."""
+    bns = [m for m in model.modules() if isinstance(m, nn.modules.batchnorm._BatchNorm)]
+    if not bns or len(indices) == 0:
+        return
+    saved = [m.momentum for m in bns]
+    for m in bns:
+        m.reset_running_stats()
+        m.momentum = None  # a cumulative average over the batches
+    model.train()
+    for m in model.modules():
+        if isinstance(m, nn.Dropout):
+            m.eval()
+    with torch.no_grad():
+        for b0 in range(0, len(indices), cfg.batch):
+            b = ds.batch(ctx.shard(indices[b0 : b0 + cfg.batch]))
+            model(b["xyz"].to(device), b["normals"].to(device))
+    for m, mom in zip(bns, saved, strict=True):
+        m.momentum = mom
+
+
+def _auc(scores: np.ndarray, positive: np.ndarray) -> float:
+    """Area under the ROC curve of ``scores`` for the boolean ``positive`` (ties count
+    half): how often a positive point outranks a negative one; NaN without both."""
+    from scipy.stats import rankdata
+
+    n_pos, n_neg = int(positive.sum()), int((~positive).sum())
+    if n_pos == 0 or n_neg == 0:
+        return math.nan
+    ranks = rankdata(scores)
+    return float((ranks[positive].sum() - n_pos * (n_pos + 1) / 2) / (n_pos * n_neg))
+
+
+def _evaluate(model, ds: SceneCrops | None, cfg: TrainConfig, device) -> tuple[float, float, float]:
+    """(MSE over all points, mean top-scored precision, AUC over all points) of the
+    validation crops."""
     if ds is None:
-        return math.nan, math.nan
+        return math.nan, math.nan, math.nan
     model.eval()
     k = max(1, round(cfg.precision_top * cfg.points))
-    se, n_pts, prec = 0.0, 0, []
+    se, n_pts, prec, all_s, all_l = 0.0, 0, [], [], []
     with torch.no_grad():
         for start in range(0, len(ds), cfg.batch):
             b = ds.batch(range(start, min(start + cfg.batch, len(ds))))
@@ -265,7 +318,10 @@ def _evaluate(model, ds: SceneCrops | None, cfg: TrainConfig, device) -> tuple[f
             n_pts += labels.numel()
             top = scores.topk(k, dim=1).indices
             prec.extend((labels.gather(1, top) > 0.5).double().mean(1).tolist())
-    return se / n_pts, float(np.mean(prec))
+            all_s.append(scores.numpy().ravel())
+            all_l.append(labels.numpy().ravel() > 0.5)
+    auc = _auc(np.concatenate(all_s), np.concatenate(all_l))
+    return se / n_pts, float(np.mean(prec)), auc
 
 
 def _read_rows(path: Path, upto: int) -> list[dict]:
@@ -434,10 +490,14 @@ def train(cfg: TrainConfig, progress: bool = True) -> TrainSummary:
                     advance=1,
                     description=f"epoch {epoch + 1}/{cfg.epochs} loss {total / count:.4f}",
                 )
+            # the statistics the saved network normalises with, every process taking part
+            bn_idx = order[: min(cfg.bn_crops, len(order))]
+            bn_idx = bn_idx[: len(bn_idx) - len(bn_idx) % ctx.world]
+            population_bn_stats(model, train_ds, bn_idx, cfg, ctx, device)
             if not ctx.main:  # rank 0 validates and writes; the others wait for it
                 barrier(ctx)
                 continue
-            val_mse, val_prec = _evaluate(model, val_ds, cfg, device)
+            val_mse, val_prec, val_auc = _evaluate(model, val_ds, cfg, device)
             last = EpochMetrics(
                 epoch + 1,
                 step,
@@ -446,6 +506,7 @@ def train(cfg: TrainConfig, progress: bool = True) -> TrainSummary:
                 total / count,
                 val_mse,
                 val_prec,
+                val_auc,
                 round(time.perf_counter() - t0, 3),
             )
             # the row before the checkpoint: a crash between them reruns this epoch, whose

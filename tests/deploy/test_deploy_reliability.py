@@ -405,6 +405,30 @@ def test_replay_top_must_be_positive(tmp_path):
         replay_log(log, top=0)
 
 
+def test_replay_cuts_the_logged_plan_back_into_segments_that_start_at_zero():
+    from deploy.log.replay import SEGMENTS, _split
+    from deploy.types import JointTrajectory
+
+    rng = np.random.default_rng(0)
+    names = [f"j{i}" for i in range(8)]
+    parts, q = [], rng.normal(size=8)
+    for _ in SEGMENTS:  # chained: each starts where the previous one ended
+        t = np.concatenate([[0.0], np.cumsum(rng.uniform(0.01, 0.03, 40))])
+        pos = np.vstack([q, rng.normal(size=(40, 8))])
+        parts.append(JointTrajectory(names, t, pos, *np.zeros((2, 41, 8))))
+        q = pos[-1]
+    planned = JointTrajectory.concat(parts)
+    # the durations as logged: a float sum a hair off the concatenation's boundaries
+    timings = {f"seg_{n}": p.duration + 3e-11 for n, p in zip(SEGMENTS, parts, strict=True)}
+    segs = _split(planned, timings)
+    assert list(segs) == list(SEGMENTS)
+    for name, p in zip(SEGMENTS, parts, strict=True):
+        s = segs[name]
+        assert s.times[0] == 0.0 and np.all(np.diff(s.times) > 0), name
+        np.testing.assert_allclose(s.times, p.times, atol=1e-9)
+        np.testing.assert_allclose(s.positions, p.positions)
+
+
 def test_same_top_compares_the_first_candidates():
     objs = np.array([3, 1, 2])
     pos = np.arange(9.0).reshape(3, 3)

@@ -189,10 +189,12 @@ def test_pick_all_clears_a_small_scene_logs_mcap_and_reports(tmp_path):
     assert rep.stdout.startswith("| Level |")
     assert f"| all | {out['attempts']} | {failed} | {rate} |" in rep.stdout, rep.stdout
     assert (tmp_path / "rep" / "report.csv").is_file()
-    rp = runner.invoke(app, ["replay", str(log_path), "--json"])
+    rp = runner.invoke(app, ["replay", str(log_path), "--json", "--execute"])
     assert rp.exit_code == 0, rp.output
     r = json.loads(rp.stdout)
     assert r["same_ranking"] == r["attempts"]
+    # the logged plans, executed on a twin rebuilt from the metadata, pick as they did
+    assert [x["replayed_success"] for x in r["rows"]] == [x["logged_success"] for x in r["rows"]]
 
 
 def test_failed_spots_are_not_tried_again():

@@ -251,6 +251,49 @@ def test_two_epochs_write_csv_curve_and_checkpoint(two_epochs, data_dir):
     assert best.training.optimizer is None
 
 
+def test_saved_batchnorm_statistics_are_measured_after_training(two_epochs, data_dir):
+    # the checkpoint's statistics are the population's, measured with frozen weights after
+    # the last epoch (2 training scenes, batch 2: one batch), not training's running
+    # averages (which would have counted one batch per step: 2)
+    ck = load_checkpoint(two_epochs.checkpoint)
+    bns = [m for m in ck.model.modules() if isinstance(m, torch.nn.BatchNorm1d)]
+    assert bns and all(int(m.num_batches_tracked) == 1 for m in bns)
+
+
+def test_population_statistics_make_eval_mode_score_as_training_did(data_dir):
+    from policy.pointnet.distributed import context_from_env
+    from policy.pointnet.model import build_model
+    from policy.pointnet.train import population_bn_stats
+
+    scenes = find_scenes([data_dir])
+    ds = SceneCrops(list(scenes.scenes), points=256, seed=0, crops_per_scene=2)
+    cfg = cfg_for(data_dir, data_dir / "unused.pt", batch=4)
+    model = build_model("small", seed=0).double()
+    with torch.no_grad():  # running statistics far from the data's, as after a few steps
+        for m in model.modules():
+            if isinstance(m, torch.nn.BatchNorm1d):
+                m.running_mean.fill_(0.5)
+                m.running_var.fill_(3.0)
+    b = ds.batch(range(4))
+    x, n = b["xyz"].double(), b["normals"].double()
+    model.train()
+    model.dropout.eval()
+    with torch.no_grad():
+        trained = model(x, n)  # batch statistics, dropout off
+    model.eval()
+    with torch.no_grad():
+        stale = model(x, n)
+    population_bn_stats(model, ds, np.arange(4), cfg, context_from_env("cpu"), "cpu")
+    model.eval()
+    with torch.no_grad():
+        measured = model(x, n)
+    # the statistics of this one batch: eval mode gives what training mode gave (up to
+    # the running variance's n/(n-1), n as small as 64 rows in the coarsest level)
+    err, err_stale = (float((y - trained).abs().max()) for y in (measured, stale))
+    assert err < 1e-2 and err_stale > 10 * err, (err, err_stale)
+    assert all(m.momentum is not None for m in model.modules() if isinstance(m, torch.nn.BatchNorm1d))
+
+
 def test_resume_gives_the_uninterrupted_weights(two_epochs, data_dir, tmp_path):
     out = tmp_path / "b.pt"
     first = train(cfg_for(data_dir, out, epochs=1), progress=False)
