@@ -250,7 +250,7 @@ class SceneCrops(Dataset):
 
     Item ``i`` is crop ``i % crops_per_scene`` of scene ``i // crops_per_scene``, drawn from
     ``default_rng([seed, epoch, i])`` (:meth:`set_epoch`), cut from the fused cloud or, with
-    ``clouds="single"``, from one saved view drawn from the same generator (:data:`CLOUDS`); ``augment=False`` (validation)
+    ``clouds="single"``, from one saved view of the scene drawn per epoch (:data:`CLOUDS`); ``augment=False`` (validation)
     keeps the crop's centre random but leaves the points unrotated and unscaled. A cloud of
     fewer than K points gives all of them, repeated up to K. Scenes are read on first use
     and the most recent ``cache_scenes`` kept in memory.
@@ -321,8 +321,10 @@ class SceneCrops(Dataset):
         rng = np.random.default_rng([self.seed, self.epoch, i])
         view = None
         if self.clouds == "single":
+            # one view per scene and epoch, drawn afresh each epoch: a view costs seconds
+            # to observe (depth model, normals), so the crops of an epoch share it
             n_views = self._views(k)
-            view = int(rng.integers(n_views))
+            view = int(np.random.default_rng([self.seed, self.epoch, k, 7]).integers(n_views))
         sc = self._scene(k, view)
         n = len(sc.points)
         centre = sc.points[rng.integers(n)]

@@ -487,6 +487,11 @@ def test_single_view_crops_are_the_policy_observation_labelled_by_the_dataset_ru
     ds = SceneCrops(list(scenes.scenes), points=500, seed=2, clouds="single", cup=cup)
     item = ds[0]
     assert item["xyz"].shape == (500, 3) and set(np.unique(item["labels"].numpy())) <= {0.0, 1.0}
+    # the crops of an epoch share the scene's view of that epoch: one observation each
+    ds4 = SceneCrops(list(scenes.scenes), points=500, seed=2, clouds="single", cup=cup,
+                     crops_per_scene=4)
+    [ds4[i] for i in range(4)]
+    assert len(ds4._cache) == 1
     with pytest.raises(ConfigError, match="need the cup"):
         SceneCrops(list(scenes.scenes), points=500, clouds="single")
     with pytest.raises(ConfigError, match="--clouds"):
