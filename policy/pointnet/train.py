@@ -21,8 +21,8 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from torch import nn
 import torch.distributed as dist
+from torch import nn
 
 from policy.pointnet.checkpoint import (
     CheckpointError,

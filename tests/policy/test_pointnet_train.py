@@ -291,7 +291,9 @@ def test_population_statistics_make_eval_mode_score_as_training_did(data_dir):
     # the running variance's n/(n-1), n as small as 64 rows in the coarsest level)
     err, err_stale = (float((y - trained).abs().max()) for y in (measured, stale))
     assert err < 1e-2 and err_stale > 10 * err, (err, err_stale)
-    assert all(m.momentum is not None for m in model.modules() if isinstance(m, torch.nn.BatchNorm1d))
+    assert all(
+        m.momentum is not None for m in model.modules() if isinstance(m, torch.nn.BatchNorm1d)
+    )
 
 
 def test_resume_gives_the_uninterrupted_weights(two_epochs, data_dir, tmp_path):
@@ -488,8 +490,9 @@ def test_single_view_crops_are_the_policy_observation_labelled_by_the_dataset_ru
     item = ds[0]
     assert item["xyz"].shape == (500, 3) and set(np.unique(item["labels"].numpy())) <= {0.0, 1.0}
     # the crops of an epoch share the scene's view of that epoch: one observation each
-    ds4 = SceneCrops(list(scenes.scenes), points=500, seed=2, clouds="single", cup=cup,
-                     crops_per_scene=4)
+    ds4 = SceneCrops(
+        list(scenes.scenes), points=500, seed=2, clouds="single", cup=cup, crops_per_scene=4
+    )
     [ds4[i] for i in range(4)]
     assert len(ds4._cache) == 1
     with pytest.raises(ConfigError, match="need the cup"):
