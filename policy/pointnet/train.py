@@ -428,9 +428,17 @@ def train(cfg: TrainConfig, progress: bool = True) -> TrainSummary:
     train_ds = SceneCrops(
         [by_id[i] for i in train_ids], cfg.points, cfg.seed, True, cfg.crops_per_scene, **clouds
     )
-    # validation: other seed stream, no augmentation, epoch 0 always (the same crops)
+    # validation: other seed stream, no augmentation, epoch 0 always (the same crops), as
+    # many crops per scene as training draws (one crop of each of 3 scenes was noise)
     val_ds = (
-        SceneCrops([by_id[i] for i in val_ids], cfg.points, cfg.seed + 1, False, 1, **clouds)
+        SceneCrops(
+            [by_id[i] for i in val_ids],
+            cfg.points,
+            cfg.seed + 1,
+            False,
+            cfg.crops_per_scene,
+            **clouds,
+        )
         if val_ids
         else None
     )
