@@ -183,7 +183,11 @@ def test_unreachable_board_is_refused(board, twin, tmp_path):
         (["--model", "pointnet"], "shipped checkpoint"),
     ],
 )
-def test_cli_trial_bad_input(args, message, tmp_path):
+def test_cli_trial_bad_input(args, message, tmp_path, monkeypatch):
+    from policy.pointnet import infer
+
+    # an installation without the shipped checkpoint: refused before the robot starts
+    monkeypatch.setattr(infer, "SHIPPED_CHECKPOINT", tmp_path / "absent.pt")
     res = CliRunner().invoke(app, ["trial", "--log", str(tmp_path / "t.mcap"), *args])
     assert res.exit_code == 2, res.output
     assert message in res.output
