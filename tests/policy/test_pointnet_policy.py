@@ -19,7 +19,7 @@ from policy.pointnet.checkpoint import (
     CheckpointNotFoundError,
     save_checkpoint,
 )
-from policy.pointnet.infer import InferenceConfig, PointNetScorer, crop_cover
+from policy.pointnet.infer import SHIPPED_CHECKPOINT, InferenceConfig, PointNetScorer, crop_cover
 from policy.policies import PointNetPolicy, get_policy
 from sim.errors import ConfigError
 from sim.suction.cup import load_cup
@@ -166,3 +166,28 @@ def test_predict_cli_draws_the_affordance_map(ckpt, annotated_scene, tmp_path):
         ],
     )
     assert bad.exit_code == 2 and "no such file" in bad.output
+
+
+@pytest.mark.skipif(
+    not SHIPPED_CHECKPOINT.is_file(),
+    reason="no checkpoint ships yet (issue 16): the ones trained so far fail this test",
+)
+def test_the_shipped_checkpoint_scores_a_box_top_above_its_edges(box_and_sphere):
+    from policy.pointnet.checkpoint import load_checkpoint
+
+    ck = load_checkpoint(SHIPPED_CHECKPOINT, expect_cup=CUP)  # loads, for the default cup
+    assert ck.depth_model == "carmine" and ck.dataset["num_scenes"] >= 20
+    meshes, view = box_and_sphere
+    ob = observation_from_view(view, voxel=0.002)
+    s = PointNetPolicy().affordance(ob, CUP)
+    assert s.shape == (len(ob.points),) and np.all((s >= 0) & (s <= 1))
+    p, box = ob.points, ob.instance == 1
+    # the 10 x 10 cm top, 5 cm up: its middle (a cup fits), against its rim and sides
+    top = box & (np.abs(p[:, 2] - 0.05) < 0.003)
+    middle = top & (np.abs(p[:, :2]).max(1) < 0.03)
+    edges = box & ~(top & (np.abs(p[:, :2]).max(1) < 0.042))
+    assert middle.sum() > 100 and edges.sum() > 100
+    assert np.median(s[middle]) > np.median(s[edges]) + 0.05, (
+        np.median(s[middle]),
+        np.median(s[edges]),
+    )
