@@ -316,6 +316,10 @@ def train_cmd(
         "fused", help="Crops of: fused (multi-view, exact) | single (a saved view as seen)."
     ),
     crops_per_scene: int = typer.Option(1, min=1, help="Crops drawn per scene per epoch."),
+    loss_points: str = typer.Option(
+        "tested",
+        help="Points the loss counts: tested (near a checked candidate) | all (untested = 0).",
+    ),
     lr: float = typer.Option(1e-3, help="Adam learning rate."),
     val_fraction: float = typer.Option(0.1, help="Share of scenes held out, in [0, 1)."),
     seed: int = typer.Option(0, min=0, help="Seed of weights, split, crops and order."),
@@ -339,6 +343,7 @@ def train_cmd(
             points=points,
             clouds=clouds,
             crops_per_scene=crops_per_scene,
+            loss_points=loss_points,
             lr=lr,
             val_fraction=val_fraction,
             seed=seed,

@@ -51,6 +51,26 @@ def point_labels(cloud, grasps: Grasps, good: np.ndarray, radius: float) -> np.n
     return labels_near(cloud.points, cloud.seg, grasps, good, radius)
 
 
+def tested_near(
+    points: np.ndarray, seg: np.ndarray, grasps: Grasps, radius: float
+) -> np.ndarray:
+    """bool (N,): True for each point (object id ``seg``) within ``radius`` of any checked
+    candidate on the same object, passing or not: the points a label was measured for.
+    The rest are 0 in :func:`labels_near` only because no candidate was sampled there
+    (32 per object: 13-22 % of a carmine scene's cloud is tested), so a loss must not count
+    them as failures."""
+    tested = np.zeros(len(points), bool)
+    for oid in np.unique(grasps.object_id):
+        sel = np.nonzero(seg == oid)[0]
+        if len(sel) == 0:
+            continue
+        d, _ = cKDTree(grasps.position[grasps.object_id == oid]).query(
+            points[sel], k=1, distance_upper_bound=radius
+        )
+        tested[sel[np.isfinite(d)]] = True
+    return tested
+
+
 def labels_near(
     points: np.ndarray, seg: np.ndarray, grasps: Grasps, good: np.ndarray, radius: float
 ) -> np.ndarray:

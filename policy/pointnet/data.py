@@ -1,7 +1,8 @@
 """Training crops for the PointNet++ affordance: scene directories -> (xyz, normals, labels).
 
 Each item is one crop of one labelled scene (docs/dataset.md: ``cloud.npz`` points and
-normals, ``labels.npz`` score per cloud point): a random centre point and its K nearest
+normals, ``labels.npz`` score per cloud point, and which points were tested at all: within
+the cup radius of a checked candidate of ``grasps.npz``): a random centre point and its K nearest
 points (the paper: 10 000), augmented by a random rotation about z, a small tilt and a
 scale jitter. Every random draw comes from ``numpy.random.default_rng([seed, epoch,
 index])``, so an item is a pure function of (seed, epoch, index) and a resumed run sees
@@ -174,15 +175,29 @@ class _Loaded:
     points: np.ndarray  #: float32 (N, 3) m
     normals: np.ndarray  #: float32 (N, 3)
     labels: np.ndarray  #: float32 (N,)
+    tested: np.ndarray  #: bool (N,): a candidate was checked within the cup radius
     tree: cKDTree
 
 
-def load_labelled_cloud(path: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Points (N, 3) m, normals (N, 3) and labels (N,) of one scene directory, finite
-    points only; :class:`TrainDataError` when the arrays disagree or nothing is left."""
+def _grasps(path: Path):
+    from sim.grasp import Grasps
+
+    g = load_npz(path / "grasps.npz", required=("object_id", "position", "rotation", "q"))
+    return Grasps(g["object_id"], g["position"], g["rotation"]), np.asarray(g["q"]) == 1
+
+
+def load_labelled_cloud(
+    path: Path, cup: CupSpec
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Points (N, 3) m, normals (N, 3), labels (N,) and tested (N,) bool of one scene
+    directory, finite points only; :class:`TrainDataError` when the arrays disagree or
+    nothing is left."""
+    from sim.annotate import tested_near
+
     try:
         cloud = load_npz(path / "cloud.npz", required=CLOUD_KEYS)
         labels = load_npz(path / "labels.npz", required=("score",))["score"]
+        grasps, _ = _grasps(path)
     except SimError as e:
         raise TrainDataError(f"{e}") from None
     pts = np.asarray(cloud["points"], np.float32)
@@ -201,7 +216,8 @@ def load_labelled_cloud(path: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray]
     if not ok.any():
         raise TrainDataError(f"{path}: no finite labelled cloud points")
     check_metres(pts[ok], f"{path}/cloud.npz")
-    return pts[ok], nrm[ok], lab[ok]
+    tested = tested_near(pts, np.asarray(cloud["seg"]), grasps, cup.radius)
+    return pts[ok], nrm[ok], lab[ok], tested[ok]
 
 
 #: what a training crop is cut from: the scene's fused multi-view cloud (exact, as the
@@ -212,23 +228,23 @@ CLOUDS = ("fused", "single")
 
 def load_view_cloud(
     path: Path, view: int, cup: CupSpec, voxel: float = 0.002
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Points, normals and labels of saved view ``view`` of a scene as a policy sees it:
-    the depth model's depth, normals estimated from it, the renderer's masks; a point is
-    labelled 1 within the cup radius of a candidate that passed every check, on the same
-    object (the dataset's rule, :func:`sim.annotate.point_labels`, applied to the view)."""
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Points, normals, labels and tested of saved view ``view`` of a scene as a policy
+    sees it: the depth model's depth, normals estimated from it, the renderer's masks; a
+    point is labelled 1 within the cup radius of a candidate that passed every check, on
+    the same object (the dataset's rule, :func:`sim.annotate.point_labels`, applied to the
+    view), and tested within the cup radius of any checked one."""
     from policy.observation import observation_from_scene
-    from sim.annotate import labels_near
-    from sim.grasp import Grasps
+    from sim.annotate import labels_near, tested_near
 
     try:
         obs = observation_from_scene(path, view, voxel=voxel)
-        g = load_npz(path / "grasps.npz", required=("object_id", "position", "rotation", "q"))
+        grasps, good = _grasps(path)
     except SimError as e:
         raise TrainDataError(f"{e}") from None
-    grasps = Grasps(g["object_id"], g["position"], g["rotation"])
-    lab = labels_near(obs.points, obs.instance, grasps, np.asarray(g["q"]) == 1, cup.radius)
-    return obs.points.astype(np.float32), obs.normals.astype(np.float32), lab
+    lab = labels_near(obs.points, obs.instance, grasps, good, cup.radius)
+    tested = tested_near(obs.points, obs.instance, grasps, cup.radius)
+    return obs.points.astype(np.float32), obs.normals.astype(np.float32), lab, tested
 
 
 def augmentation(rng: np.random.Generator, tilt: float = MAX_TILT) -> tuple[np.ndarray, float]:
@@ -246,7 +262,8 @@ def augmentation(rng: np.random.Generator, tilt: float = MAX_TILT) -> tuple[np.n
 
 class SceneCrops(Dataset):
     """Crops of K points of labelled scenes; ``ds[i]`` -> dict of tensors ``xyz`` (K, 3) m,
-    ``normals`` (K, 3), ``labels`` (K,), and ``scene`` (its index in ``scenes``).
+    ``normals`` (K, 3), ``labels`` (K,), ``tested`` (K,) bool, and ``scene`` (its index
+    in ``scenes``).
 
     Item ``i`` is crop ``i % crops_per_scene`` of scene ``i // crops_per_scene``, drawn from
     ``default_rng([seed, epoch, i])`` (:meth:`set_epoch`), cut from the fused cloud or, with
@@ -263,9 +280,10 @@ class SceneCrops(Dataset):
         seed: int = 0,
         augment: bool = True,
         crops_per_scene: int = 1,
-        cache_scenes: int = 256,
+        cache_scenes: int = 1024,
         clouds: str = "fused",
-        cup: CupSpec | None = None,
+        *,
+        cup: CupSpec,
     ):
         if not scenes:
             raise TrainDataError("SceneCrops: no scenes")
@@ -277,8 +295,6 @@ class SceneCrops(Dataset):
             raise ConfigError(f"crops per scene must be an integer >= 1, got {crops_per_scene}")
         if clouds not in CLOUDS:
             raise ConfigError(f"--clouds {clouds!r}: use one of {', '.join(CLOUDS)}")
-        if clouds == "single" and cup is None:
-            raise ConfigError("single-view crops need the cup (its radius labels the view)")
         self.clouds, self.cup = clouds, cup
         self.scenes = tuple(scenes)
         self.points = points
@@ -305,10 +321,10 @@ class SceneCrops(Dataset):
             self._cache.move_to_end(key)
             return hit
         if view is None:
-            pts, nrm, lab = load_labelled_cloud(self.scenes[k].path)
+            pts, nrm, lab, tested = load_labelled_cloud(self.scenes[k].path, self.cup)
         else:
-            pts, nrm, lab = load_view_cloud(self.scenes[k].path, view, self.cup)
-        loaded = _Loaded(pts, nrm, lab, cKDTree(pts))
+            pts, nrm, lab, tested = load_view_cloud(self.scenes[k].path, view, self.cup)
+        loaded = _Loaded(pts, nrm, lab, tested, cKDTree(pts))
         self._cache[key] = loaded
         while len(self._cache) > self._cache_size:
             self._cache.popitem(last=False)
@@ -344,6 +360,7 @@ class SceneCrops(Dataset):
             xyz=torch.from_numpy(xyz.astype(np.float32)),
             normals=torch.from_numpy(nrm.astype(np.float32)),
             labels=torch.from_numpy(sc.labels[idx].copy()),
+            tested=torch.from_numpy(sc.tested[idx].copy()),
             scene=torch.tensor(k),
         )
 

@@ -394,11 +394,25 @@ def build_model(config: PointNetConfig | str, seed: int | None = 0) -> PointNetS
         return PointNetSeg(cfg)
 
 
-def score_loss(scores: torch.Tensor, labels: torch.Tensor) -> torch.Tensor:
+def score_loss(
+    scores: torch.Tensor, labels: torch.Tensor, tested: torch.Tensor | None = None
+) -> torch.Tensor:
     """The paper's loss: mean squared error between predicted scores (B, N) and the point
-    labels (B, N) in [0, 1]."""
+    labels (B, N) in [0, 1]. With ``tested`` (bool (B, N)), only the points a label was
+    measured for count (:func:`sim.annotate.tested_near`); the sum is still divided by
+    B * N, so that a batch split over processes gives the gradient of the whole batch
+    (each process's share has the same B * N) and a crop with few tested points weighs
+    less."""
     if scores.shape != labels.shape:
         raise PointNetInputError(
             f"labels must have the scores' shape {tuple(scores.shape)}, got {tuple(labels.shape)}"
         )
-    return torch.mean((scores - labels.to(scores.dtype)) ** 2)
+    err = (scores - labels.to(scores.dtype)) ** 2
+    if tested is None:
+        return torch.mean(err)
+    if tested.shape != scores.shape:
+        raise PointNetInputError(
+            f"the tested mask must have the scores' shape {tuple(scores.shape)}, "
+            f"got {tuple(tested.shape)}"
+        )
+    return torch.sum(err * tested.to(err.dtype)) / err.numel()

@@ -1,6 +1,7 @@
 """Train the PointNet++ affordance on labelled scene directories (``policy train``).
 
-Adam on the paper's MSE loss (:func:`score_loss`), a step decay of the learning rate and
+Adam on the paper's MSE loss (:func:`score_loss`) over the points a label was measured
+for (``TrainConfig.loss_points``), a step decay of the learning rate and
 of the BatchNorm momentum (PointNet++: 0.5 halving towards 0.01), validation on whole
 held-out scenes each epoch, and after each epoch: a row of the metrics CSV (flushed), the
 loss-curve PNG and the checkpoint (atomic), all next to each other. Every random draw
@@ -50,6 +51,12 @@ METRIC_FIELDS = (
     "val_auc",
     "seconds",
 )
+#: which points the loss and the validation metrics count: ``tested``, those within the cup
+#: radius of a checked candidate (:func:`sim.annotate.tested_near`); ``all``, every point,
+#: the untested ones as failures (what the first runs did: 78-87 % of a carmine scene's
+#: points are untested, so the network learnt where candidates were sampled, and scored a
+#: big box top, sampled sparsely, below its edges)
+LOSS_POINTS = ("tested", "all")
 #: TrainConfig fields a resumed run may change (the rest must match the checkpoint's run)
 _RESUMABLE = ("epochs", "resume", "device", "out")
 
@@ -67,6 +74,7 @@ class TrainConfig:
     weight_decay: float = 1e-4  #: Adam L2 penalty
     points: int = 10_000  #: points per crop (paper: 10 000); fewer: faster, less context
     clouds: str = "fused"  #: crops of the fused cloud or of single saved views (data.CLOUDS)
+    loss_points: str = "tested"  #: the points the loss counts (:data:`LOSS_POINTS`)
     crops_per_scene: int = 1  #: crops drawn from each training scene per epoch
     val_fraction: float = 0.1  #: share of scenes held out whole for validation (0: none)
     seed: int = 0  #: weights, split, crops, augmentation, batch order and dropout
@@ -113,6 +121,10 @@ class TrainConfig:
                 raise ConfigError(f"{name} {v}: must be in (0, 1]")
         if self.clouds not in CLOUDS:
             raise ConfigError(f"--clouds {self.clouds!r}: use one of {', '.join(CLOUDS)}")
+        if self.loss_points not in LOSS_POINTS:
+            raise ConfigError(
+                f"--loss-points {self.loss_points!r}: use one of {', '.join(LOSS_POINTS)}"
+            )
         if self.device not in DEVICES:
             raise ConfigError(f"--device {self.device!r}: use one of {', '.join(DEVICES)}")
 
@@ -147,10 +159,11 @@ class EpochMetrics:
     step: int  #: optimizer steps taken in all
     lr: float
     bn_momentum: float
-    train_loss: float  #: mean MSE over the epoch's training crops
-    val_mse: float  #: MSE over every point of the validation crops
-    val_precision: float  #: share of the top-scored points of a crop with label > 0.5
-    val_auc: float  #: how often a validation point labelled 1 outranks one labelled 0
+    train_loss: float  #: MSE over the counted points of the epoch's training crops
+    val_mse: float  #: MSE over the counted points of the validation crops
+    #: share labelled > 0.5 of a crop's top-scored counted points, mean over crops
+    val_precision: float
+    val_auc: float  #: how often a counted validation point labelled 1 outranks one labelled 0
     seconds: float  #: wall time of the epoch
 
 
@@ -301,9 +314,16 @@ def _auc(scores: np.ndarray, positive: np.ndarray) -> float:
     return float((ranks[positive].sum() - n_pos * (n_pos + 1) / 2) / (n_pos * n_neg))
 
 
+def _counted(cfg: TrainConfig, b: dict) -> torch.Tensor:
+    """bool (B, N): the points of batch ``b`` the loss and metrics count."""
+    if cfg.loss_points == "all":
+        return torch.ones_like(b["tested"])
+    return b["tested"]
+
+
 def _evaluate(model, ds: SceneCrops | None, cfg: TrainConfig, device) -> tuple[float, float, float]:
-    """(MSE over all points, mean top-scored precision, AUC over all points) of the
-    validation crops."""
+    """(MSE, mean top-scored precision, AUC) over the counted points of the validation
+    crops (:func:`_counted`)."""
     if ds is None:
         return math.nan, math.nan, math.nan
     model.eval()
@@ -313,13 +333,18 @@ def _evaluate(model, ds: SceneCrops | None, cfg: TrainConfig, device) -> tuple[f
         for start in range(0, len(ds), cfg.batch):
             b = ds.batch(range(start, min(start + cfg.batch, len(ds))))
             scores = model(b["xyz"].to(device), b["normals"].to(device)).cpu().double()
-            labels = b["labels"].double()
-            se += float(((scores - labels) ** 2).sum())
-            n_pts += labels.numel()
-            top = scores.topk(k, dim=1).indices
-            prec.extend((labels.gather(1, top) > 0.5).double().mean(1).tolist())
-            all_s.append(scores.numpy().ravel())
-            all_l.append(labels.numpy().ravel() > 0.5)
+            labels, counted = b["labels"].double(), _counted(cfg, b)
+            se += float((((scores - labels) ** 2) * counted).sum())
+            n_pts += int(counted.sum())
+            for s_c, l_c, m_c in zip(scores, labels, counted, strict=True):
+                if m_c.any():
+                    s_m, l_m = s_c[m_c], l_c[m_c]
+                    top = s_m.topk(min(k, len(s_m))).indices
+                    prec.append(float((l_m[top] > 0.5).double().mean()))
+                    all_s.append(s_m.numpy())
+                    all_l.append(l_m.numpy() > 0.5)
+    if n_pts == 0:
+        return math.nan, math.nan, math.nan
     auc = _auc(np.concatenate(all_s), np.concatenate(all_l))
     return se / n_pts, float(np.mean(prec)), auc
 
@@ -485,18 +510,19 @@ def train(cfg: TrainConfig, progress: bool = True) -> TrainSummary:
             for b0 in range(0, len(order), cfg.batch):
                 b = train_ds.batch(ctx.shard(order[b0 : b0 + cfg.batch]))
                 scores = net(b["xyz"].to(device), b["normals"].to(device))
-                loss = score_loss(scores, b["labels"].to(device))
+                counted = _counted(cfg, b).to(device)
+                loss = score_loss(scores, b["labels"].to(device), counted)
                 opt.zero_grad(set_to_none=True)
                 loss.backward()
                 opt.step()
                 step += 1
-                n = len(b["xyz"]) * ctx.world
-                total += _global_mean(ctx, loss.detach()) * n
-                count += n
+                # squared error and counted points summed over the processes
+                total += _global_mean(ctx, loss.detach() * scores.numel()) * ctx.world
+                count += _global_mean(ctx, counted.sum().double()) * ctx.world
                 bar.update(
                     task,
                     advance=1,
-                    description=f"epoch {epoch + 1}/{cfg.epochs} loss {total / count:.4f}",
+                    description=f"epoch {epoch + 1}/{cfg.epochs} loss {total / max(count, 1):.4f}",
                 )
             # the statistics the saved network normalises with, every process taking part
             bn_idx = order[: min(cfg.bn_crops, len(order))]
@@ -511,7 +537,7 @@ def train(cfg: TrainConfig, progress: bool = True) -> TrainSummary:
                 step,
                 lr,
                 bn,
-                total / count,
+                total / count if count else math.nan,
                 val_mse,
                 val_prec,
                 val_auc,
@@ -560,6 +586,7 @@ def train(cfg: TrainConfig, progress: bool = True) -> TrainSummary:
 
 __all__ = [
     "DEVICES",
+    "LOSS_POINTS",
     "METRIC_FIELDS",
     "EpochMetrics",
     "TrainConfig",

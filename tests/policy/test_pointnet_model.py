@@ -189,6 +189,22 @@ def test_score_loss_is_mse():
         score_loss(s, y[:, :2])
 
 
+def test_score_loss_counts_only_tested_points_over_the_whole_batch():
+    s = torch.tensor([[0.2, 0.9, 0.5], [0.3, 0.1, 0.7]])
+    y = torch.tensor([[0.0, 1.0, 1.0], [1.0, 0.0, 0.0]])
+    tested = torch.tensor([[True, False, True], [False, False, True]])
+    # squared errors of the tested points over all six points
+    assert float(score_loss(s, y, tested)) == pytest.approx((0.04 + 0.25 + 0.49) / 6)
+    # an untested point's score moves nothing, a tested one's does
+    s2 = s.clone()
+    s2[0, 1] = 0.0
+    assert float(score_loss(s2, y, tested)) == float(score_loss(s, y, tested))
+    s2[0, 0] = 0.9
+    assert float(score_loss(s2, y, tested)) > float(score_loss(s, y, tested))
+    with pytest.raises(PointNetInputError, match="tested mask"):
+        score_loss(s, y, tested[:, :2])
+
+
 def test_configs_validate_and_round_trip():
     assert get_config("paper") is PAPER and get_config("small") is SMALL
     assert [sa.npoint for sa in PAPER.sa] == [5120, 1024, 256]

@@ -69,7 +69,18 @@ def write_fake_scene(root, seed: int, cup="bellows_15mm", labels: bool = True):
     d = root / scene_name(seed)
     d.mkdir(parents=True)
     p, nr, lb = boxes_scene(seed)
-    seg = np.where(p[:, 2] > 0, 1, 0).astype(np.int32)
+    seg = np.where(p[:, 2] > 0, np.where(p[:, 0] < 0, 1, 2), 0).astype(np.int32)
+    # a checked candidate at every box point (passing on the tops), none on the ground:
+    # the boxes are tested, the ground is not
+    box = seg > 0
+    n_box = int(box.sum())
+    np.savez_compressed(
+        d / "grasps.npz",
+        object_id=seg[box],
+        position=p[box].astype(np.float64),
+        rotation=np.tile(np.eye(3), (n_box, 1, 1)),
+        q=lb[box].astype(np.int8),
+    )
     np.savez_compressed(
         d / "cloud.npz",
         points=p,
@@ -130,7 +141,7 @@ def read_csv(path):
 
 def test_crop_is_a_nearest_ball_with_aligned_labels(data_dir):
     scenes = find_scenes([data_dir])
-    ds = SceneCrops(scenes.scenes, points=200, seed=5, augment=False)
+    ds = SceneCrops(scenes.scenes, points=200, seed=5, augment=False, cup=scenes.cup)
     pts, nrm, lab = boxes_scene(0)
     for i in range(len(ds)):
         it = ds[i]
@@ -140,6 +151,8 @@ def test_crop_is_a_nearest_ball_with_aligned_labels(data_dir):
         # labels by construction: 1 exactly on the boxes' top faces (up normal, above ground)
         top = (it["normals"][:, 2].numpy() > 0.99) & (xyz[:, 2] > 1e-6)
         np.testing.assert_array_equal(it["labels"].numpy(), top.astype(np.float32))
+        # tested: the boxes, where candidates were checked; the ground had none
+        np.testing.assert_array_equal(it["tested"].numpy(), xyz[:, 2] > 1e-6)
     # the crop of scene 0 is the 200 points nearest one of its own points
     it = ds[0]
     xyz = it["xyz"].numpy().astype(np.float64)
@@ -155,9 +168,9 @@ def test_crop_is_a_nearest_ball_with_aligned_labels(data_dir):
 
 def test_crop_reproducible_by_seed_epoch_index(data_dir):
     scenes = find_scenes([data_dir])
-    a = SceneCrops(scenes.scenes, points=128, seed=1)
-    b = SceneCrops(scenes.scenes, points=128, seed=1)
-    for key in ("xyz", "normals", "labels"):
+    a = SceneCrops(scenes.scenes, points=128, seed=1, cup=scenes.cup)
+    b = SceneCrops(scenes.scenes, points=128, seed=1, cup=scenes.cup)
+    for key in ("xyz", "normals", "labels", "tested"):
         assert torch.equal(a[2][key], b[2][key])
     b.set_epoch(1)
     assert not torch.equal(a[2]["xyz"], b[2]["xyz"])
@@ -165,8 +178,8 @@ def test_crop_reproducible_by_seed_epoch_index(data_dir):
 
 def test_augmentation_is_rotation_small_tilt_and_scale(data_dir):
     scenes = find_scenes([data_dir])
-    plain = SceneCrops(scenes.scenes, points=150, seed=9, augment=False)
-    aug = SceneCrops(scenes.scenes, points=150, seed=9, augment=True)
+    plain = SceneCrops(scenes.scenes, points=150, seed=9, augment=False, cup=scenes.cup)
+    aug = SceneCrops(scenes.scenes, points=150, seed=9, augment=True, cup=scenes.cup)
     yaws = []
     for epoch in range(6):
         plain.set_epoch(epoch)
@@ -198,7 +211,7 @@ def test_augmentation_is_rotation_small_tilt_and_scale(data_dir):
 
 def test_small_cloud_gives_all_points_repeated(data_dir):
     scenes = find_scenes([data_dir])
-    ds = SceneCrops(scenes.scenes[:1], points=5000, seed=0, augment=False)
+    ds = SceneCrops(scenes.scenes[:1], points=5000, seed=0, augment=False, cup=scenes.cup)
     n = len(next(boxes_scene(0)))
     it = ds[0]
     assert it["xyz"].shape == (5000, 3)
@@ -266,7 +279,7 @@ def test_population_statistics_make_eval_mode_score_as_training_did(data_dir):
     from policy.pointnet.train import population_bn_stats
 
     scenes = find_scenes([data_dir])
-    ds = SceneCrops(list(scenes.scenes), points=256, seed=0, crops_per_scene=2)
+    ds = SceneCrops(list(scenes.scenes), points=256, seed=0, crops_per_scene=2, cup=scenes.cup)
     cfg = cfg_for(data_dir, data_dir / "unused.pt", batch=4)
     model = build_model("small", seed=0).double()
     with torch.no_grad():  # running statistics far from the data's, as after a few steps
@@ -347,12 +360,14 @@ def test_bad_data_is_refused_clearly(tmp_path):
     assert not (tmp_path / "x.pt").exists()
     with pytest.raises(ConfigError, match="--config"):
         cfg_for(unl, tmp_path / "x.pt", config="huge")
+    with pytest.raises(ConfigError, match="--loss-points"):
+        cfg_for(unl, tmp_path / "x.pt", loss_points="some")
 
 
 def test_cli_json_smoke(data_dir, tmp_path):
     out = tmp_path / "cli.pt"
     args = ["train", "--data", str(data_dir), "--out", str(out), "--epochs", "1"]
-    args += ["--points", "128", "--batch", "2", "--json"]
+    args += ["--points", "1000", "--batch", "2", "--json"]
     r = CliRunner().invoke(app, args)
     assert r.exit_code == 0, r.output
     doc = json.loads(r.stdout.strip().splitlines()[-1])
@@ -382,7 +397,8 @@ cfg = replace(SMALL, name="nodrop", dropout=0.0)
 model = build_model(cfg, seed=5).double().train()
 net = torch.nn.parallel.DistributedDataParallel(model)
 mine = list(range(ctx.rank, len(batch["xyz"]), ctx.world))
-loss = score_loss(net(batch["xyz"][mine], batch["normals"][mine]), batch["labels"][mine])
+scores = net(batch["xyz"][mine], batch["normals"][mine])
+loss = score_loss(scores, batch["labels"][mine], batch["tested"][mine])
 loss.backward()
 if ctx.rank == 0:
     grads = {k: p.grad for k, p in model.named_parameters()}
@@ -415,7 +431,12 @@ def test_two_process_step_gives_the_one_process_gradient(data_dir, tmp_path):
     from policy.pointnet import SMALL, build_model, score_loss
 
     scenes = find_scenes([data_dir])
-    batch = SceneCrops(list(scenes.scenes), points=256, seed=1).batch([0, 1, 2, 1])
+    ds = SceneCrops(list(scenes.scenes), points=256, seed=1, cup=scenes.cup)
+    batch = ds.batch([0, 1, 2, 1])
+    # the shards count different numbers of tested points: a loss averaged over each
+    # shard's own tested points would give another gradient than the whole batch's
+    counts = batch["tested"].sum(1)
+    assert counts[0::2].sum() != counts[1::2].sum()
     # float64: in float32 the rounding of a sum split over processes (1e-5 after a BN)
     # can flip a near-tie of a max-pool, which routes a gradient elsewhere
     batch = {k: v.double() if v.is_floating_point() else v for k, v in batch.items()}
@@ -426,7 +447,7 @@ def test_two_process_step_gives_the_one_process_gradient(data_dir, tmp_path):
     ddp = torch.load(tmp_path / "ddp.pt")
     cfg = replace(SMALL, name="nodrop", dropout=0.0)
     model = build_model(cfg, seed=5).double().train()
-    score_loss(model(batch["xyz"], batch["normals"]), batch["labels"]).backward()
+    score_loss(model(batch["xyz"], batch["normals"]), batch["labels"], batch["tested"]).backward()
     for k, p in model.named_parameters():
         torch.testing.assert_close(ddp["grads"][k], p.grad, rtol=1e-7, atol=1e-10, msg=k)
     for k, v in model.state_dict().items():
@@ -434,7 +455,8 @@ def test_two_process_step_gives_the_one_process_gradient(data_dir, tmp_path):
             torch.testing.assert_close(ddp["stats"][k], v, rtol=1e-7, atol=1e-10, msg=k)
     # and a shard alone gives another gradient: the comparison can fail
     other = build_model(cfg, seed=5).double().train()
-    score_loss(other(batch["xyz"][::2], batch["normals"][::2]), batch["labels"][::2]).backward()
+    half = {k: v[::2] for k, v in batch.items()}
+    score_loss(other(half["xyz"], half["normals"]), half["labels"], half["tested"]).backward()
     assert not all(
         torch.allclose(a.grad, b.grad, rtol=1e-7, atol=1e-10)
         for a, b in zip(other.parameters(), model.parameters(), strict=True)
@@ -473,7 +495,7 @@ def test_single_view_crops_are_the_policy_observation_labelled_by_the_dataset_ru
 
     scenes = find_scenes([annotated_scene])
     cup = scenes.cup
-    pts, nrm, lab = load_view_cloud(annotated_scene, 1, cup)
+    pts, nrm, lab, tested = load_view_cloud(annotated_scene, 1, cup)
     obs = observation_from_scene(annotated_scene, 1)
     np.testing.assert_array_equal(pts, obs.points)  # what the policy sees, not the fused cloud
     np.testing.assert_array_equal(nrm, obs.normals)
@@ -486,6 +508,11 @@ def test_single_view_crops_are_the_policy_observation_labelled_by_the_dataset_ru
         own = good & (g["object_id"] == obs.instance[i])
         d = np.linalg.norm(g["position"][own] - pts[i], axis=1) if own.any() else np.inf
         assert lab[i] == float(np.min(d) <= cup.radius)
+        # tested exactly when any checked candidate of its own object lies within it
+        mine = g["object_id"] == obs.instance[i]
+        d = np.linalg.norm(g["position"][mine] - pts[i], axis=1) if mine.any() else np.inf
+        assert tested[i] == (np.min(d) <= cup.radius)
+    assert 0 < tested.mean() < 1 and np.all(tested[lab == 1])
     ds = SceneCrops(list(scenes.scenes), points=500, seed=2, clouds="single", cup=cup)
     item = ds[0]
     assert item["xyz"].shape == (500, 3) and set(np.unique(item["labels"].numpy())) <= {0.0, 1.0}
@@ -495,7 +522,5 @@ def test_single_view_crops_are_the_policy_observation_labelled_by_the_dataset_ru
     )
     [ds4[i] for i in range(4)]
     assert len(ds4._cache) == 1
-    with pytest.raises(ConfigError, match="need the cup"):
-        SceneCrops(list(scenes.scenes), points=500, clouds="single")
     with pytest.raises(ConfigError, match="--clouds"):
-        SceneCrops(list(scenes.scenes), points=500, clouds="both")
+        SceneCrops(list(scenes.scenes), points=500, clouds="both", cup=cup)
