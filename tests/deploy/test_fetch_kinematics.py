@@ -75,6 +75,38 @@ def test_ik_reaches_a_table_point_top_down_within_limits(kin):
     assert far.q is None and far.pos_err > 0.1
 
 
+def test_compiled_fk_and_jacobian_match_the_numpy_ones(kin):
+    from deploy.planning.ik_kernel import fk_jacobian
+
+    k, lim = kin
+    q = np.random.default_rng(4).uniform(lim.lower, lim.upper, (20, 8))
+    pos, axis, jac = fk_jacobian(q, *k._compiled)
+    ref_j, tip = k.jacobian(q)
+    np.testing.assert_allclose(pos, tip[:, :3, 3], atol=1e-12)
+    np.testing.assert_allclose(axis, tip[:, :3, 0], atol=1e-12)
+    np.testing.assert_allclose(jac, ref_j, atol=1e-12)
+    # the link poses of the unfolded chain end at the folded chain's tip
+    links = k.link_poses(q)
+    np.testing.assert_allclose(links[TIP_LINK], tip, atol=1e-12)
+
+
+def test_ik_gives_up_a_stalled_solve_early_and_keeps_converging_ones(kin):
+    k, lim = kin
+    seeds = np.random.default_rng(2).uniform(lim.lower, lim.upper, (48, 8))
+    down = np.array([0.0, 0.0, -1.0])
+    far = k.ik(np.array([1.5, 0.0, 0.05]), down, seeds)  # 2 m from the shoulder
+    assert far.q is None and far.iterations < 60, far.iterations
+    # without the stall rule it runs to max_iter, and ends no closer
+    slow = k.ik(np.array([1.5, 0.0, 0.05]), down, seeds, stall_window=10**6)
+    assert slow.q is None and slow.iterations == 150 and slow.pos_err > 0.1
+    # a reachable target from a poor single seed still converges (tens of iterations)
+    q_goal = 0.5 * (lim.lower + lim.upper)
+    goal = k.fk(q_goal)
+    res = k.ik(goal[:3, 3], goal[:3, 0], lim.lower[None] + 0.1 * (lim.upper - lim.lower))
+    assert res.q is not None and res.iterations > 5
+    assert np.linalg.norm(k.fk(res.q)[:3, 3] - goal[:3, 3]) < 1e-3
+
+
 def _traj(lim, v_scale=0.5, n=50, T=2.0):
     t = np.linspace(0, T, n)
     q0 = 0.5 * (lim.lower + lim.upper)

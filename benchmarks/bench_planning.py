@@ -1,0 +1,155 @@
+"""Planning per grasp on fixed targets: plannable count, time (IK + ruckig; with the
+collision checks), IK solves per plan and their iterations, and whether a plan depends on
+what was planned before (the same targets planned by one shared planner in order, in
+reverse, and by a fresh planner each).
+
+Targets: the analytic policy's ranked grasps of one observation of the twin (realistic
+camera) for each scene given, the first ``--per-scene`` of each; the scene seeds and levels
+fix them. Goal (issue 17): IK + ruckig <= 50 ms per grasp on 2 cores, history-free.
+
+Run: .venv/bin/python benchmarks/bench_planning.py [--scenes 1:1000 2:1000] [--per-scene 24]
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import statistics
+import time
+import warnings
+
+import numpy as np
+
+from deploy.pick import to_policy_observation
+from deploy.planning.planner import CollisionScene, PickPlan, make_planner
+from deploy.robot.twin import SimFetch, TwinConfig
+from policy.layer import LayerConfig, predict
+from policy.policies import get_policy
+from policy.surface import instance_ids
+
+
+def targets(level: str, seed: int, n: int):
+    """The robot and its first ``n`` ranked analytic grasps of one observation."""
+    objects = {"1": 20, "2": 40, "mix": 60}[level]
+    robot = SimFetch(TwinConfig(seed=seed, num_objects=objects, level=level))
+    planner = make_planner(robot.workspace, robot.cup)
+    obs = robot.observe()
+    pobs = to_policy_observation(obs, obs.seg, robot.workspace.crop, planner)
+    pred = predict(pobs, get_policy("analytic"), robot.cup, LayerConfig(min_score=0.2))
+    scene = CollisionScene(pobs.points, pobs.instance)
+    inst = instance_ids(pobs)
+    out = []
+    for i in range(min(n, len(pred))):
+        oid = int(pred.grasps.object_id[i])
+        out.append(
+            dict(
+                position=pred.grasps.position[i],
+                rotation=pred.grasps.rotation[i],
+                target=oid,
+                held=pobs.points[inst == oid],
+            )
+        )
+    return robot, scene, out
+
+
+class Recorder:
+    """Counts the IK solves of a planner: iterations and whether they converged."""
+
+    def __init__(self, planner):
+        self.calls: list[tuple[int, bool]] = []
+        ik = planner.kin.ik
+
+        def wrapped(*a, **k):
+            r = ik(*a, **k)
+            self.calls.append((r.iterations, r.q is not None))
+            return r
+
+        planner.kin.ik = wrapped
+
+
+def plan(planner, robot, scene, t):
+    return planner.plan_pick(
+        robot.joint_positions(),
+        robot.home,
+        t["position"],
+        t["rotation"],
+        scene,
+        t["target"],
+        np.array(robot.cfg.drop_xyz),
+        t["held"],
+    )
+
+
+def outcome(res) -> str:
+    return "ok" if isinstance(res, PickPlan) else res.reason.split(":")[0]
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--scenes", nargs="+", default=["1:1000", "2:1000"], help="level:seed")
+    ap.add_argument("--per-scene", type=int, default=24)
+    ap.add_argument("--outcomes", help="write each target's outcome (JSON list) here")
+    args = ap.parse_args()
+    warnings.filterwarnings("ignore")
+    logging.disable(logging.WARNING)
+    fresh_res, shared, reverse = [], [], []
+    ik_rk, total, per_plan_calls = [], [], []
+    rec_calls: list[tuple[int, bool]] = []
+    for spec in args.scenes:
+        level, seed = spec.split(":")
+        robot, scene, ts = targets(level, int(seed), args.per_scene)
+        one = make_planner(robot.workspace, robot.cup)
+        for t in ts:  # a fresh planner per target: the reference, and the timings
+            p = make_planner(robot.workspace, robot.cup)
+            rec = Recorder(p)
+            t0 = time.perf_counter()
+            res = plan(p, robot, scene, t)
+            total.append(time.perf_counter() - t0)
+            fresh_res.append(outcome(res))
+            per_plan_calls.append(len(rec.calls))
+            rec_calls += rec.calls
+            if isinstance(res, PickPlan):
+                ik_rk.append(res.ik_seconds + res.ruckig_seconds)
+        shared += [outcome(plan(one, robot, scene, t)) for t in ts]
+        back = make_planner(robot.workspace, robot.cup)
+        reverse += [outcome(plan(back, robot, scene, t)) for t in ts[::-1]][::-1]
+    n = len(fresh_res)
+    ok_iters = [i for i, ok in rec_calls if ok]
+    bad_iters = [i for i, ok in rec_calls if not ok]
+    print(f"targets: {n} ({' '.join(args.scenes)}, {args.per_scene} ranked analytic grasps each)")
+    print(f"{'':<36} {'value':>12}")
+    print(f"{'plannable (fresh planner each)':<36} {fresh_res.count('ok'):>8} / {n}")
+    print(f"{'plannable (one planner, in order)':<36} {shared.count('ok'):>8} / {n}")
+    print(f"{'plannable (one planner, reversed)':<36} {reverse.count('ok'):>8} / {n}")
+    diff = sum(a != b or a != c for a, b, c in zip(fresh_res, shared, reverse, strict=True))
+    print(f"{'outcomes that depend on history':<36} {diff:>12}")
+    if ik_rk:
+        print(f"{'IK + ruckig per plannable grasp':<36} {1000 * statistics.median(ik_rk):>9.1f} ms")
+    print(f"{'whole plan per grasp (all checks)':<36} {1000 * statistics.median(total):>9.1f} ms")
+    print(f"{'IK solves per plan':<36} {statistics.median(per_plan_calls):>12.1f}")
+    if ok_iters:
+        print(
+            f"{'  converged: count, median iters':<36} {len(ok_iters):>5}, "
+            f"{statistics.median(ok_iters):>5.0f} (max {max(ok_iters)})"
+        )
+    if bad_iters:
+        print(
+            f"{'  failed: count, median iters':<36} {len(bad_iters):>5}, "
+            f"{statistics.median(bad_iters):>5.0f}"
+        )
+    why: dict[str, int] = {}
+    for r in fresh_res:
+        if r != "ok":
+            why[r] = why.get(r, 0) + 1
+    for r, c in sorted(why.items(), key=lambda x: -x[1]):
+        print(f"  {r:<34} {c:>12}")
+    print("(medians; a fresh planner per target; 2-core CPU)")
+    if args.outcomes:
+        import json
+
+        with open(args.outcomes, "w") as f:
+            json.dump(fresh_res, f)
+
+
+if __name__ == "__main__":
+    main()
