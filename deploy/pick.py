@@ -16,6 +16,7 @@ object under the chosen instance (the renderer's masks), for reports only.
 from __future__ import annotations
 
 import logging
+import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -39,6 +40,7 @@ from policy.observation import ObservationError, normals_from_depth
 from policy.policies import get_policy
 from policy.segmentation.base import Instance, Segmenter, SegmenterConfig
 from policy.surface import instance_ids
+from policy.wrench import GRAVITY
 from sim.camera import View
 from sim.errors import ConfigError
 from sim.suction.cup import CupSpec
@@ -76,6 +78,11 @@ class PickConfig:
     )
     plan: PlanConfig = field(default_factory=PlanConfig)
     search: bool = False  #: clear non-matching objects while no target is visible
+    #: a grasp whose estimated moment of its object's weight about the contact
+    #: (:func:`weight_moments`) exceeds this share of the cup's torque limit is tried after
+    #: the others, those nearest the object's centre first (None: policy order only). Seals
+    #: breaking during the lift were the most common failure in the bins
+    moment_fraction: float | None = 0.7
     #: an object whose grasps failed this many times is given up on (left where it is and
     #: reported), as an operator would rather than hammering an object the cup cannot hold;
     #: None: keep trying until the attempts run out
@@ -84,6 +91,11 @@ class PickConfig:
     def __post_init__(self):
         if self.max_attempts is not None and self.max_attempts < 0:
             raise ConfigError(f"--max-attempts {self.max_attempts}: must be 0 or more")
+        if self.moment_fraction is not None and not self.moment_fraction > 0:
+            raise ConfigError(
+                f"moment_fraction {self.moment_fraction}: a share of the cup's torque limit "
+                "> 0, or None to rank by the policy alone"
+            )
         if self.give_up_after is not None and self.give_up_after < 1:
             raise ConfigError(
                 f"give_up_after {self.give_up_after}: must be 1 or more, or None for never "
@@ -427,6 +439,31 @@ def loads(points: np.ndarray, instance: np.ndarray, voxel: float = 0.005) -> dic
     return out
 
 
+def weight_moments(grasps, points: dict[int, np.ndarray]) -> np.ndarray:
+    """Per grasp, the estimated moment (N m) of its object's weight about the contact: the
+    mass the YCB mass law (:data:`sim.objects.mass.YCB_LAW`, its median) gives the
+    bounding box of the object's observed points (``points``, world frame, z up), times g,
+    times the horizontal distance from the contact to the box's centre (the weight is
+    vertical, so only that offset has a moment, whatever the approach). A camera sees the
+    top and one side of an object, so the box is the visible part's: the estimate is
+    coarse, which is why it only reorders (``PickConfig.moment_fraction``). Grasps on
+    objects without points get 0."""
+    from sim.objects.mass import YCB_LAW
+
+    out = np.zeros(len(grasps))
+    for oid in np.unique(grasps.object_id):
+        p = points.get(int(oid))
+        if p is None or len(p) < 4:
+            continue
+        lo, hi = p.min(axis=0), p.max(axis=0)
+        vol = float(np.prod(np.maximum(hi - lo, 0.005)))  # a flat view is still 5 mm thick
+        mass = math.exp(YCB_LAW.log_k + YCB_LAW.exponent * math.log(vol))
+        sel = grasps.object_id == oid
+        lever = np.linalg.norm(grasps.position[sel, :2] - 0.5 * (lo + hi)[:2], axis=1)
+        out[sel] = mass * float(np.linalg.norm(GRAVITY)) * lever
+    return out
+
+
 def order_for_picking(
     grasps,
     scores,
@@ -435,13 +472,17 @@ def order_for_picking(
     load_points: int = 10,
     *,
     radius: float,
+    moments: np.ndarray | None = None,
+    moment_limit: float | None = None,
 ):
     """The ranked grasps in the order the loop tries them. Candidates within ``radius`` (m,
     the cup's lip radius: a grasp that close covers the failed spot) of a spot where a
     grasp on the same object failed are dropped; objects that failed before
     go behind the others (fewest failures first), and objects with others on top of them
-    (``load``, see :func:`loads`) behind the free ones; the policy's ranking is kept within
-    each group."""
+    (``load``, see :func:`loads`) behind the free ones; within each of those groups the
+    grasps whose weight moment (``moments``, N m, :func:`weight_moments`) exceeds
+    ``moment_limit`` go last, the smallest moment first; the policy's ranking is kept for
+    the rest."""
     if len(grasps) == 0:
         return grasps, scores
     keep = np.ones(len(grasps), bool)
@@ -454,7 +495,13 @@ def order_for_picking(
     ids = grasps.object_id[idx]
     n_fail = np.array([fails_per_obj.get(int(o), 0) for o in ids])
     loaded = np.array([(load or {}).get(int(o), 0) >= load_points for o in ids])
-    order = idx[np.lexsort((np.arange(len(idx)), loaded, n_fail))]
+    rank = np.arange(len(idx), dtype=float)
+    over = np.zeros(len(idx), bool)
+    if moments is not None and moment_limit is not None:
+        m = np.asarray(moments, float)[idx]
+        over = m > moment_limit
+        rank[over] = len(idx) + m[over] / max(float(m[over].max()), 1e-12)  # by moment, after
+    order = idx[np.lexsort((rank, over, loaded, n_fail))]
     return grasps.subset(order), scores[order]
 
 
@@ -526,13 +573,17 @@ def attempt(
             log.warning("observation unusable: %s", e)
             return None
         sel = np.isin(pred.grasps.object_id, list(want))
+        ranked = pred.grasps.subset(sel)
+        limit = None if cfg.moment_fraction is None else cfg.moment_fraction * cup.torque_limit
         grasps, scores = order_for_picking(
-            pred.grasps.subset(sel),
+            ranked,
             pred.scores[sel],
             failures,
             load,
             cfg.load_points,
             radius=cup.radius,
+            moments=weight_moments(ranked, held) if limit is not None else None,
+            moment_limit=limit,
         )
         timings["infer"] += time.perf_counter() - t
         t = time.perf_counter()

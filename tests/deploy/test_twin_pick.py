@@ -217,6 +217,43 @@ def test_failed_spots_are_not_tried_again():
     assert list(ordered.object_id) == [1, 1, 2, 2]
 
 
+def test_heavy_objects_are_tried_near_their_centre_first():
+    from deploy.pick import PickConfig, order_for_picking, weight_moments
+    from sim.errors import ConfigError
+    from sim.objects.mass import YCB_LAW
+    from sim.suction.cup import load_cup
+
+    # a 40 x 10 x 10 cm box (seen: its top and its bottom edge) and a 4 cm cube
+    top = _box_points(-0.2, 0.2, -0.05, 0.05, 0.1)
+    plank = np.r_[top, [[-0.2, -0.05, 0.0], [0.2, 0.05, 0.0]]]
+    cube = _box_points(0.4, 0.44, 0.0, 0.04, 0.04)
+    cube = np.r_[cube, [[0.4, 0.0, 0.0]]]
+    rot = np.tile(np.eye(3), (3, 1, 1))
+    # ranked: the plank's end, the cube, the plank's middle
+    g = Grasps([1, 2, 1], [[0.18, 0.0, 0.1], [0.42, 0.02, 0.04], [0.01, 0.0, 0.1]], rot)
+    s = np.array([0.9, 0.8, 0.7])
+    m = weight_moments(g, {1: plank, 2: cube})
+    # the YCB law's median mass of the plank's box, times g, times the lever
+    mass = np.exp(YCB_LAW.log_k + YCB_LAW.exponent * np.log(0.4 * 0.1 * 0.1))
+    assert 0.3 < mass < 1.0
+    np.testing.assert_allclose(m[[0, 2]], mass * 9.81 * np.array([0.18, 0.01]), rtol=1e-3)
+    assert m[1] < 0.01  # a light cube gripped near its middle
+    limit = PickConfig().moment_fraction * load_cup("bellows_15mm").torque_limit
+    assert m[0] > limit > m[2]
+    ordered, sc = order_for_picking(g, s, [], radius=0.015, moments=m, moment_limit=limit)
+    # the end grasp, whose weight moment would break the seal, goes last
+    assert list(sc) == [0.8, 0.7, 0.9]
+    # two over the limit: the smaller moment first, both after the safe one
+    g2 = Grasps([1, 1, 2], [[0.18, 0.0, 0.1], [0.12, 0.0, 0.1], [0.42, 0.02, 0.04]], rot)
+    m2 = weight_moments(g2, {1: plank, 2: cube})
+    sc2 = order_for_picking(g2, s, [], radius=0.015, moments=m2, moment_limit=limit)[1]
+    assert list(sc2) == [0.7, 0.8, 0.9]
+    # without a limit the policy's order stands
+    assert list(order_for_picking(g, s, [], radius=0.015, moments=m)[1]) == [0.9, 0.8, 0.7]
+    with pytest.raises(ConfigError, match="moment_fraction"):
+        PickConfig(moment_fraction=0.0)
+
+
 def _box_points(x0, x1, y0, y1, z, step=0.004):
     xs, ys = np.meshgrid(np.arange(x0, x1, step), np.arange(y0, y1, step))
     return np.stack([xs.ravel(), ys.ravel(), np.full(xs.size, z)], axis=1)
