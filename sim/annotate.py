@@ -51,9 +51,7 @@ def point_labels(cloud, grasps: Grasps, good: np.ndarray, radius: float) -> np.n
     return labels_near(cloud.points, cloud.seg, grasps, good, radius)
 
 
-def tested_near(
-    points: np.ndarray, seg: np.ndarray, grasps: Grasps, radius: float
-) -> np.ndarray:
+def tested_near(points: np.ndarray, seg: np.ndarray, grasps: Grasps, radius: float) -> np.ndarray:
     """bool (N,): True for each point (object id ``seg``) within ``radius`` of any checked
     candidate on the same object, passing or not: the points a label was measured for.
     The rest are 0 in :func:`labels_near` only because no candidate was sampled there

@@ -42,3 +42,13 @@ collision_spheres:
   wrist_flex_link:    {offsets: [0.03, 0.09], radius: 0.05}
   wrist_roll_link:    {offsets: [0.0], radius: 0.045}
   gripper_link:       {offsets: [0.02, 0.05, 0.08, 0.11], radius: 0.022}
+# the body the arm's spheres must clear (self-collision beyond the arm's own links): the
+# URDF collision meshes of these links, sampled every ~1 cm on their surfaces; links not in
+# the planned chain (the head) ride on the chain link named as parent, at the joint positions given
+# (the head at pan 0 over the tilts the loop looks at the table with). The planner does not
+# plan the head: a loop that pans it must give the planner the head's state first
+body_links:
+  base_link: {}
+  torso_lift_link: {}
+  head_pan_link: {parent: torso_lift_link, joints: {head_pan_joint: [0.0]}}
+  head_tilt_link: {parent: torso_lift_link, joints: {head_pan_joint: [0.0], head_tilt_joint: [0.6, 0.8, 1.0, 1.2]}}

@@ -9,5 +9,10 @@ table_half: 0.40                       # half size of the square table top
 height: 0.6                            # how far above the table top the loop looks
 drop_xyz: [-0.25, -0.58, 0.25]         # where held objects are released (over a box)
 # the arm's rest pose (torso + 7 arm joints): the cup beside the table, out of the camera's
-# view; the twin computes the same pose by IK from its home point
-home: [0.3629, -0.4444, -1.221, 1.9844, -1.5632, -2.823, 1.4413, 1.0884]
+# view but for the table's near right corner (it hides 5.7 % of the workspace's pixels in
+# the twin's camera; the earlier pose 4.9 %), clear of the robot's head and torso by 7 cm
+# (deploy/assets/fetch_suction.yaml body_links); the twin computes the
+# same pose by IK from its home point, seeded with this. The earlier rest pose
+# [0.3629, -0.4444, -1.221, 1.9844, -1.5632, -2.823, 1.4413, 1.0884] held the upper arm
+# 1-3 mm from the head's collision mesh
+home: [0.386, -0.633, -0.196, -2.242, 2.038, -2.099, -2.045, 2.251]

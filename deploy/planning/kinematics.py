@@ -107,6 +107,7 @@ class FetchKinematics:
     """Kinematics of ``base_link`` -> ``suction_tip_link``; world poses via ``base_pose``."""
 
     def __init__(self, model: FetchModel, base_pose: np.ndarray, limits: np.ndarray):
+        self.urdf = model.urdf  #: the URDF file the chain was read from
         self.joints = _chain(model.urdf.read_text(), "base_link", TIP_LINK)
         moving = [j.name for j in self.joints if j.kind != "fixed"]
         if moving != ARM_JOINTS:

@@ -117,6 +117,37 @@ def self_collision(c: np.ndarray, r: np.ndarray, slack: float = 0.0) -> str | No
     return f"{SELF_NAMES[SELF_I[k]]} would hit {SELF_NAMES[SELF_J[k]]} (self-collision)"
 
 
+def arm_spheres(kin, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(N,S,3) world centres and (N,S) radii of the arm's collision spheres at q (N,8)."""
+    poses = kin.link_poses(q)
+    cs, rs = [], []
+    for link, (offs, r) in ARM_SPHERES.items():
+        m = poses[link]
+        for o in offs:
+            cs.append(m[:, :3, 3] + o * m[:, :3, 0])
+            rs.append(np.full(len(q), r))
+    return np.stack(cs, axis=1), np.stack(rs, axis=1)
+
+
+def body_collision(kin, q: np.ndarray, c: np.ndarray, r: np.ndarray) -> str | None:
+    """Why the arm (spheres ``c`` (N,S,3), ``r`` (N,S) at joint positions ``q`` (N,8))
+    would hit the robot's own base, torso or head (:mod:`deploy.planning.body`), or None."""
+    from deploy.planning.body import robot_body
+
+    body = robot_body(str(kin.urdf), tuple(FETCH.body_links.items()))
+    poses = {FETCH.frames.base: kin.base, **kin.link_poses(q)}
+    chain = [FETCH.frames.base] + [j.child for j in kin.joints]
+    gap, part = body.clearance(poses, c, r, SPHERE_LINKS, chain)
+    if not np.any(gap < 0):
+        return None
+    n, k = np.argwhere(gap < 0)[0]
+    return f"{SPHERE_LINKS[k]} would hit the robot's {part[n, k]} (self-collision)"
+
+
+#: the link of each arm sphere, in :func:`arm_spheres` order
+SPHERE_LINKS = [ln for ln, (offs, _) in ARM_SPHERES.items() for _ in offs]
+
+
 def held_volume(points: np.ndarray, step: float = 0.015, pad: float = 0.01) -> np.ndarray:
     """Points filling the box around an object's observed points (world axes, padded by
     ``pad``): what a carried object may occupy. The camera sees one side of it; the hidden
@@ -251,15 +282,8 @@ class Planner:
         return None if b is None else a + b
 
     def sphere_centres(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(S,3) world centres and (S,) radii of the arm's collision spheres at q (N,8)."""
-        poses = self.kin.link_poses(q)
-        cs, rs = [], []
-        for link, (offs, r) in ARM_SPHERES.items():
-            m = poses[link]
-            for o in offs:
-                cs.append(m[:, :3, 3] + o * m[:, :3, 0])
-                rs.append(np.full(len(q), r))
-        return np.stack(cs, axis=1), np.stack(rs, axis=1)
+        """(N,S,3) world centres and (N,S) radii of the arm's collision spheres at q (N,8)."""
+        return arm_spheres(self.kin, q)
 
     def collides(
         self,
@@ -273,7 +297,7 @@ class Planner:
         q = traj.positions[:: max(1, len(traj) // 25)]
         c, r = self.sphere_centres(q)
         names = [ln for ln, (offs, _) in ARM_SPHERES.items() for _ in offs]
-        why = self_collision(c, r)
+        why = self_collision(c, r) or body_collision(self.kin, q, c, r)
         if why is not None:
             return why
         keep = np.array(

@@ -9,7 +9,7 @@ start tolerance). A different robot or end effector is a different YAML file.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from functools import lru_cache
 from pathlib import Path
 from typing import Any
@@ -54,6 +54,17 @@ class Frames:
 
 
 @dataclass(frozen=True)
+class BodyLink:
+    """A link of the robot's body the arm must clear: its collision mesh, carried by
+    ``parent`` (a link of the planned chain; itself when empty) with the joints between
+    them at each of the positions listed (a link moved by joints the planner does not plan
+    takes the union over them)."""
+
+    parent: str = ""
+    joints: tuple[tuple[str, tuple[float, ...]], ...] = ()  #: (joint name, positions)
+
+
+@dataclass(frozen=True)
 class RobotDescription:
     """The robot (see the module doc); load it with :func:`load_description`."""
 
@@ -69,6 +80,8 @@ class RobotDescription:
     tuck: tuple[float, ...]  #: arm joints folded beside the body
     #: link -> (sphere centres along the link's x axis, radius), all m
     collision_spheres: dict[str, tuple[tuple[float, ...], float]]
+    #: link -> how its collision mesh is placed for the arm's body check
+    body_links: dict[str, BodyLink] = field(default_factory=dict)
     source: str = ""  #: the file it was read from
 
     def limits(self, names: tuple[str, ...] | list[str] | None = None):
@@ -173,6 +186,10 @@ def parse_description(data: Any, source: str = "<description>") -> RobotDescript
             offs,
             _number(f"{source}: collision_spheres.{link}.radius", s["radius"]),
         )
+    body = {
+        str(link): _body_link(f"{source}: body_links.{link}", v)
+        for link, v in (data.get("body_links") or {}).items()
+    }
     floor = _number(f"{source}: torso_floor", _section(data, "torso_floor", source), False)
     desc = RobotDescription(
         str(data.get("name", Path(source).stem)),
@@ -186,6 +203,7 @@ def parse_description(data: Any, source: str = "<description>") -> RobotDescript
         _number(f"{source}: start_tolerance", _section(data, "start_tolerance", source)),
         tuck,
         spheres,
+        body,
         source,
     )
     lim = desc.limits()
@@ -204,6 +222,21 @@ def _load(path: str) -> RobotDescription:
     except yaml.YAMLError as e:
         raise DescriptionError(f"robot description {p} is not valid YAML: {e}") from e
     return parse_description(data, str(p))
+
+
+def _body_link(where: str, v) -> BodyLink:
+    if not isinstance(v, dict) or not set(v) <= {"parent", "joints"}:
+        raise DescriptionError(f"{where}: a mapping of parent (a chain link) and joints")
+    joints = v.get("joints") or {}
+    if not isinstance(joints, dict) or not all(isinstance(x, list) and x for x in joints.values()):
+        raise DescriptionError(f"{where}.joints: joint name -> [positions]")
+    return BodyLink(
+        str(v.get("parent") or ""),
+        tuple(
+            (str(k), tuple(_number(f"{where}.joints.{k}", x, False) for x in xs))
+            for k, xs in joints.items()
+        ),
+    )
 
 
 def load_description(path: str | Path | None = None) -> RobotDescription:

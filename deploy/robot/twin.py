@@ -129,7 +129,8 @@ class TwinConfig:
     table_half: float = 0.40  #: m, square table top
     base_xy: tuple[float, float] = (-0.58, 0.0)  #: robot base on the floor, facing +x
     drop_xyz: tuple[float, float, float] = (-0.25, -0.58, 0.25)  #: release point over the box
-    home_xyz: tuple[float, float, float] = (-0.35, -0.42, 0.40)  #: cup tip at rest, out of view
+    #: cup tip at rest, out of view (of the workspace file's home pose, which seeds its IK)
+    home_xyz: tuple[float, float, float] = (-0.45, -0.35, 0.35)
     timestep: float = 1.0 / 240.0
     camera: CameraIntrinsics = CARMINE_109
     record_every: int = 4  #: physics steps between recorded joint states (60 Hz)
@@ -348,12 +349,25 @@ class SimFetch:
 
     def _home_pose(self) -> np.ndarray:
         """The arm at rest beside the table, above its top and out of the camera's view."""
+        from deploy.planning.planner import arm_spheres, body_collision, self_collision
+        from deploy.robot.workspace import load_workspace
+
         rng = np.random.default_rng(0)
-        seeds = np.concatenate([TUCK[None], rng.uniform(*self.limits.bounds.T, (64, 8))])
-        seeds[:, 0] = TUCK[0]
+        seeds = np.concatenate(
+            [
+                np.array(load_workspace().home)[None],  # the real robot's rest pose
+                TUCK[None],
+                rng.uniform(*self.limits.bounds.T, (64, 8)),
+            ]
+        )
+        seeds[1:, 0] = TUCK[0]
         r = self.kinematics.ik(np.array(self.cfg.home_xyz), np.array([0.0, 0.0, -1.0]), seeds)
         if r.q is None:
             raise RuntimeError(f"the home pose {self.cfg.home_xyz} is out of the arm's reach")
+        c, rad = arm_spheres(self.kinematics, r.q[None])
+        why = self_collision(c, rad) or body_collision(self.kinematics, r.q[None], c, rad)
+        if why is not None:
+            raise ConfigError(f"home_xyz {self.cfg.home_xyz}: the arm at rest there: {why}")
         return r.q
 
     def _look_at_table(self, torso: float) -> np.ndarray:

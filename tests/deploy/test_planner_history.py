@@ -28,11 +28,14 @@ def _targets():
 
 @pytest.fixture(scope="module")
 def home():
-    """The twin's rest pose, from the twin's own rule (IK of its home point from the tuck)."""
-    from deploy.robot.twin import TUCK, TwinConfig
+    """The twin's rest pose, from the twin's own rule (IK of its home point, seeded with
+    the workspace file's rest pose)."""
+    from deploy.robot.twin import TwinConfig
+    from deploy.robot.workspace import load_workspace
 
     planner = make_planner(WS, load_cup())
-    q = planner.kin.ik(np.array(TwinConfig().home_xyz), np.array([0.0, 0.0, -1.0]), TUCK[None]).q
+    seed = np.array(load_workspace().home)[None]
+    q = planner.kin.ik(np.array(TwinConfig().home_xyz), np.array([0.0, 0.0, -1.0]), seed).q
     assert q is not None
     return q
 

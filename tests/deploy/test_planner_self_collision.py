@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from deploy.planning.planner import make_planner, self_collision
+from deploy.planning.planner import body_collision, make_planner, self_collision
 from deploy.robot.fetch_model import FETCH
 from deploy.robot.workspace import load_workspace
 from sim.suction.cup import load_cup
@@ -24,3 +24,31 @@ def test_the_arm_folded_onto_itself_is_refused_and_the_rest_poses_are_free():
     # the arm folded beside the body and the rest pose are free of it
     for q in (tuck, home):
         assert self_collision(*planner.sphere_centres(q[None])) is None
+
+
+def test_the_arm_must_clear_the_robot_s_head_torso_and_base():
+    ws = load_workspace()
+    planner = make_planner(ws, load_cup())
+    kin = planner.kin
+
+    def hits(q):
+        q = np.atleast_2d(q)
+        return body_collision(kin, q, *planner.sphere_centres(q))
+
+    tuck, home = np.array(FETCH.tuck, float), np.array(ws.home, float)
+    assert hits(tuck) is None and hits(home) is None
+    # the earlier rest pose raised the upper arm against the head (1-3 mm from its
+    # collision mesh in the twin): refused now
+    old_home = np.array([0.3629, -0.4444, -1.221, 1.9844, -1.5632, -2.823, 1.4413, 1.0884])
+    why = hits(old_home)
+    assert why is not None and "head_" in why and "self-collision" in why
+    # the cup pressed down onto the top of the base, 30 cm in front of its centre
+    down = kin.ik(kin.base[:3, 3] + [0.30, 0.0, 0.30], np.array([0.0, 0.0, -1.0]), planner.seeds())
+    assert down.q is not None
+    assert "base_link" in (hits(down.q) or "")
+    # 15 cm higher, above the base, it is free
+    up = kin.ik(kin.base[:3, 3] + [0.30, 0.0, 0.45], np.array([0.0, 0.0, -1.0]), down.q[None])
+    assert up.q is not None and "base_link" not in (hits(up.q) or "")
+    # and a segment through a body collision is refused by the planner's check
+    why = planner.collides(planner.segment(tuck, old_home), None)
+    assert why is not None and "self-collision" in why
