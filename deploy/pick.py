@@ -500,7 +500,8 @@ def order_for_picking(
     if moments is not None and moment_limit is not None:
         m = np.asarray(moments, float)[idx]
         over = m > moment_limit
-        rank[over] = len(idx) + m[over] / max(float(m[over].max()), 1e-12)  # by moment, after
+        if over.any():  # by moment, after the rest
+            rank[over] = len(idx) + m[over] / max(float(m[over].max()), 1e-12)
     order = idx[np.lexsort((rank, over, loaded, n_fail))]
     return grasps.subset(order), scores[order]
 

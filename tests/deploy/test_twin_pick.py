@@ -248,6 +248,9 @@ def test_heavy_objects_are_tried_near_their_centre_first():
     m2 = weight_moments(g2, {1: plank, 2: cube})
     sc2 = order_for_picking(g2, s, [], radius=0.015, moments=m2, moment_limit=limit)[1]
     assert list(sc2) == [0.7, 0.8, 0.9]
+    # none over the limit (a high one): the policy's order stands
+    high = order_for_picking(g, s, [], radius=0.015, moments=m, moment_limit=10.0)[1]
+    assert list(high) == [0.9, 0.8, 0.7]
     # without a limit the policy's order stands
     assert list(order_for_picking(g, s, [], radius=0.015, moments=m)[1]) == [0.9, 0.8, 0.7]
     with pytest.raises(ConfigError, match="moment_fraction"):
