@@ -68,7 +68,10 @@ def test_pick_all_over_ros2_matches_the_direct_twin(tmp_path, monkeypatch):
     # the same log structure: topics (but the renderer's masks, which only the twin has),
     # and per attempt the same kinds of records
     assert set(ros_log.topics) == set(direct_log.topics) - {"/head_camera/seg/image_raw"}
-    assert len(ros_log.attempts) == len(direct_log.attempts)
-    for a, b in zip(ros_log.attempts, direct_log.attempts, strict=True):
-        assert (a.planned is None) == (b.planned is None) and a.success == b.success
+    # (a seal that slips in one run and not the other adds an attempt: compare the
+    # successful attempts, which both runs have one per object)
+    won = [[a for a in log.attempts if a.success] for log in (ros_log, direct_log)]
+    assert len(won[0]) == len(won[1]) == OBJECTS
+    for a, b in zip(*won, strict=True):
+        assert a.planned is not None and b.planned is not None
         assert a.observation.depth.shape == b.observation.depth.shape

@@ -62,7 +62,7 @@ def test_stop_halts_the_twin_at_once(twin):
     planner = Planner(twin.kinematics, twin.limits)
     q0 = twin.joint_positions()
     goal = q0.copy()
-    goal[1] -= 1.0
+    goal[1] += 1.0  # shoulder pan, away from its lower limit
     traj = planner.segment(q0, goal)
     t_stop = twin.sim_time + 0.4 * traj.duration
 

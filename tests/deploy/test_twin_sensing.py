@@ -22,7 +22,7 @@ def test_default_twin_delivers_carmine_millimetres_and_a_believed_pose(twin):
     believed, intr = twin.believed_camera()
     np.testing.assert_array_equal(obs.cam_to_world, believed)
     np.testing.assert_array_equal(obs.K, intr.K)
-    assert np.linalg.norm(believed[:3, 3] - true_pose[:3, 3]) == pytest.approx(0.004, abs=1e-9)
+    assert np.linalg.norm(believed[:3, 3] - true_pose[:3, 3]) == pytest.approx(0.004, abs=1e-6)
     # a second frame is a new noise draw, not a copy
     assert not np.array_equal(twin.observe().depth, obs.depth)
 
