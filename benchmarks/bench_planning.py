@@ -92,7 +92,7 @@ def main() -> None:
     args = ap.parse_args()
     warnings.filterwarnings("ignore")
     logging.disable(logging.WARNING)
-    fresh_res, shared, reverse = [], [], []
+    fresh_res, shared, reverse, full = [], [], [], []
     ik_rk, total, per_plan_calls = [], [], []
     rec_calls: list[tuple[int, bool]] = []
     for spec in args.scenes:
@@ -106,6 +106,7 @@ def main() -> None:
             res = plan(p, robot, scene, t)
             total.append(time.perf_counter() - t0)
             fresh_res.append(outcome(res))
+            full.append("ok" if isinstance(res, PickPlan) else res.reason)
             per_plan_calls.append(len(rec.calls))
             rec_calls += rec.calls
             if isinstance(res, PickPlan):
@@ -138,11 +139,11 @@ def main() -> None:
             f"{statistics.median(bad_iters):>5.0f}"
         )
     why: dict[str, int] = {}
-    for r in fresh_res:
+    for r in full:  # the whole reason: which link hits what
         if r != "ok":
             why[r] = why.get(r, 0) + 1
     for r, c in sorted(why.items(), key=lambda x: -x[1]):
-        print(f"  {r:<34} {c:>12}")
+        print(f"  {c:>3}  {r}")
     print("(medians; a fresh planner per target; 2-core CPU)")
     if args.outcomes:
         import json

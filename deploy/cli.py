@@ -222,6 +222,7 @@ def run_picks(
     workspace: Path | None = None,
     calibration: str | None = None,
     checkpoint: str | None = None,
+    views: str = "fallback",
 ) -> dict:
     """The body of ``pick-all`` / ``pick``: returns the run summary.
 
@@ -235,6 +236,7 @@ def run_picks(
     from deploy.log.trial_log import TrialLogger
     from deploy.pick import PickConfig, RunConfig, first_look, pick_all
     from deploy.robot.twin import CalibrationError, SimFetch, TwinConfig
+    from deploy.views import ViewConfig
     from policy.segmentation import (
         SegmenterConfig,
         default_segmenter_name,
@@ -248,6 +250,7 @@ def run_picks(
             raise ConfigError(f"--preset {preset!r}: choose one of {', '.join(TWIN_PRESETS)}")
         num_objects, level = TWIN_PRESETS[preset]
     check_depth_model(depth_model)
+    view_cfg = ViewConfig(mode=views)  # a bad --views is refused before anything is built
     seg_cfg = SegmenterConfig(segmenter or default_segmenter_name(weights), weights=weights)
     robot_kind, robot_choice = choose_robot(robot_kind, ros_config)
     if robot_kind == "ros2" and seg_cfg.name == "sim":
@@ -321,6 +324,7 @@ def run_picks(
         max_attempts=max_attempts,
         search=search,
         give_up_after=None if give_up_after == 0 else give_up_after,  # 0: never give up
+        views=view_cfg,
     )
     run = RunConfig(
         robot=robot_kind,
@@ -483,6 +487,10 @@ def _pick_command(search: bool, as_json: bool, verbose: bool, **opts) -> None:
     print(json.dumps(res)) if as_json else typer.echo(_summary_line(res))
 
 
+_VIEWS_HELP = (
+    "Head views per attempt: single | fallback (the default: two more head poses when the "
+    "first view shows no target or nothing plannable, fused in the table frame) | always."
+)
 _SEGMENTER_HELP = (
     "Instance masks from: geometric (RGB-D alone, no weights; the default) | "
     "groundingdino-sam (needs --weights; the default when they are given) | sim (the "
@@ -522,6 +530,7 @@ def _pick_cli(name: str, search: bool, prompt_option, doc: str) -> None:
         depth_model: str = typer.Option("carmine", help=_DEPTH_HELP),
         calibration_error: bool = typer.Option(True, help=_CALIB_HELP),
         calibration: str = typer.Option(None, help=_CALIBRATION_HELP),
+        views: str = typer.Option("fallback", help=_VIEWS_HELP),
         as_json: bool = typer.Option(False, "--json", help="Print one JSON object on stdout."),
         verbose: bool = typer.Option(False, "--verbose", "-v"),
     ) -> None:
@@ -550,6 +559,7 @@ def _pick_cli(name: str, search: bool, prompt_option, doc: str) -> None:
             depth_model=depth_model,
             calibration_error=calibration_error,
             calibration=calibration,
+            views=views,
         )
 
     command.__doc__ = doc

@@ -35,6 +35,7 @@ from deploy.types import (
     VacuumEvent,
     empty_trajectory,
 )
+from deploy.views import InstanceFusion, ViewConfig, instance_points, merge_ranked, relabel
 from policy.layer import LayerConfig, predict
 from policy.observation import ObservationError, normals_from_depth
 from policy.policies import get_policy
@@ -83,6 +84,8 @@ class PickConfig:
     #: the others, those nearest the object's centre first (None: policy order only). Seals
     #: breaking during the lift were the most common failure in the bins
     moment_fraction: float | None = 0.7
+    #: how many head views an attempt takes, and where from (deploy.views)
+    views: ViewConfig = field(default_factory=ViewConfig)
     #: an object whose grasps failed this many times is given up on (left where it is and
     #: reported), as an operator would rather than hammering an object the cup cannot hold;
     #: None: keep trying until the attempts run out
@@ -474,8 +477,10 @@ def order_for_picking(
     radius: float,
     moments: np.ndarray | None = None,
     moment_limit: float | None = None,
+    return_index: bool = False,
 ):
-    """The ranked grasps in the order the loop tries them. Candidates within ``radius`` (m,
+    """The ranked grasps in the order the loop tries them (``return_index``: their indices
+    into ``grasps``, in that order). Candidates within ``radius`` (m,
     the cup's lip radius: a grasp that close covers the failed spot) of a spot where a
     grasp on the same object failed are dropped; objects that failed before
     go behind the others (fewest failures first), and objects with others on top of them
@@ -484,7 +489,7 @@ def order_for_picking(
     ``moment_limit`` go last, the smallest moment first; the policy's ranking is kept for
     the rest."""
     if len(grasps) == 0:
-        return grasps, scores
+        return np.zeros(0, int) if return_index else (grasps, scores)
     keep = np.ones(len(grasps), bool)
     fails_per_obj: dict[int, int] = {}
     for oid, p in failures:
@@ -503,7 +508,71 @@ def order_for_picking(
         if over.any():  # by moment, after the rest
             rank[over] = len(idx) + m[over] / max(float(m[over].max()), 1e-12)
     order = idx[np.lexsort((rank, over, loaded, n_fail))]
+    if return_index:
+        return order
     return grasps.subset(order), scores[order]
+
+
+@dataclass
+class Look:
+    """One head-camera frame as an attempt uses it."""
+
+    obs: RobotObservation
+    head: np.ndarray | None  #: (pan, tilt) rad when it was taken (None: not known)
+    labels: np.ndarray  #: int32 (H,W) the segmenter's instances, ids fused over the views
+    pobs: object  #: the policy's observation of it (:class:`policy.observation.Observation`)
+    inst: np.ndarray  #: (N,) instance id of each of its points
+
+
+def take_look(
+    robot: Robot,
+    planner: Planner,
+    segmenter: Segmenter,
+    crop: np.ndarray,
+    prompt: str,
+    fusion: InstanceFusion,
+    views: ViewConfig,
+    timings: dict[str, float],
+) -> Look | None:
+    """Observe, segment with ``prompt`` and fuse the instances into ``fusion``; None where
+    the frame gives the policy nothing (:class:`ObservationError`, logged)."""
+    from sim.cloud import backproject
+
+    t = time.perf_counter()
+    obs = robot.observe()
+    timings["observe"] = timings.get("observe", 0.0) + time.perf_counter() - t
+    t = time.perf_counter()
+    seen = perceive(obs, planner, crop)  # one back-projection for the arm and the crop
+    labels = instance_labels(
+        segmenter.segment(obs.rgb, seen.workspace, obs.K, prompt), obs.depth.shape
+    )
+    pts, valid = backproject(seen.workspace, obs.K, obs.cam_to_world)
+    labels = relabel(labels, fusion.add(instance_points(labels, pts, valid, views.match_stride)))
+    timings["segment"] = timings.get("segment", 0.0) + time.perf_counter() - t
+    try:  # the policy sees the segmenter's instances, never the renderer's masks
+        pobs = to_policy_observation(obs, labels, crop, depth=seen.arm_free)
+    except ObservationError as e:
+        log.warning("observation unusable: %s", e)
+        return None
+    return Look(obs, robot.head_positions(), labels, pobs, instance_ids(pobs))
+
+
+def extra_looks(robot: Robot, take, views: ViewConfig, timings: dict[str, float]) -> list[Look]:
+    """The views of ``views.offsets`` from the head pose now, then the head back there."""
+    t = time.perf_counter()
+    head0 = robot.head_positions()
+    out = []
+    for off in views.offsets:
+        moved = robot.point_head(head0 + np.asarray(off, float))
+        if not moved.completed:
+            log.info("view %s skipped: %s", off, moved.reason)
+            continue
+        look = take()
+        if look is not None:
+            out.append(look)
+    robot.point_head(head0)
+    timings["views"] = timings.get("views", 0.0) + time.perf_counter() - t
+    return out
 
 
 def attempt(
@@ -518,129 +587,97 @@ def attempt(
     memory: LoopMemory | None = None,
     oracle: TwinOracle | None = None,
 ) -> AttemptRecord | None:
-    """One attempt; None when no target instance is visible any more."""
+    """One attempt; None when no target instance is visible any more (in any view the
+    configuration takes: :class:`deploy.views.ViewConfig`)."""
     memory = memory if memory is not None else LoopMemory()
     timings: dict[str, float] = {}
-    t = time.perf_counter()
+    views: ViewConfig = cfg.views
     stamp = int(round(robot.now() * 1e9))
-    obs = robot.observe()
     tf = robot.tf()
-    timings["observe"] = time.perf_counter() - t
-    t = time.perf_counter()
-    seen = perceive(obs, planner, crop)  # one back-projection for the arm and the crop
-    arm_free, depth = seen.arm_free, seen.workspace
-    instances = segmenter.segment(obs.rgb, depth, obs.K, cfg.prompt)
+    fusion = InstanceFusion(views.match_radius, views.min_overlap)
+    prompt = cfg.prompt
     memory.on_target = True
-    if not instances and cfg.search and not memory.picked_targets:
+
+    def take(p=None):
+        return take_look(robot, planner, segmenter, crop, p or prompt, fusion, views, timings)
+
+    first = take()
+    if first is None:
+        return None
+    if not first.labels.any() and cfg.search and not memory.picked_targets:
         # the paper's search: uncover a hidden target by clearing what hides it
-        instances = segmenter.segment(obs.rgb, depth, obs.K, "all objects")
-        memory.on_target = False
-    memory.seen = [i.label for i in instances]
-    if not instances and not index:  # for the error message: what is there at all
-        memory.seen = [i.label for i in segmenter.segment(obs.rgb, depth, obs.K, "all objects")]
-    labels = instance_labels(instances, depth.shape)
-    timings["segment"] = time.perf_counter() - t
-    t = time.perf_counter()
-    try:  # the policy sees the segmenter's instances, never the renderer's masks
-        pobs = to_policy_observation(obs, labels, crop, depth=arm_free)
-    except ObservationError as e:
-        log.warning("observation unusable: %s", e)
-        return None
-    inst = instance_ids(pobs)
-    ids, counts = np.unique(inst[inst > 0], return_counts=True)
-    visible = {int(i) for i, n in zip(ids, counts, strict=True) if n >= cfg.min_points}
-    # failures, mapped onto this frame's instances by where they happened
-    failures = memory.failures_in(pobs.points, inst)
-    n_fail: dict[int, int] = {}
-    for iid, _ in failures:
-        n_fail[iid] = n_fail.get(iid, 0) + 1
-    want = {i for i in visible if cfg.give_up_after is None or n_fail.get(i, 0) < cfg.give_up_after}
-    if not want:
-        return None
-    load = loads(pobs.points, inst)
-    held = {int(o): pobs.points[inst == o] for o in want}
-    q_now = robot.joint_positions()
-    scene = CollisionScene(pobs.points, pobs.instance)
-    layers = [cfg.layer] + ([cfg.fallback_layer] if cfg.fallback_layer is not None else [])
-    timings["infer"] = timings["plan"] = 0.0
-    for k, layer in enumerate(layers):
-        # the policy's ranked grasps, in the loop's order; where none of them can be planned,
-        # once more with the relaxed layer (more candidates, a tighter safety margin)
-        timings["layer"] = float(k)  # 1: the fallback layer ranked the logged candidates
-        t = time.perf_counter()
-        try:
-            pred = predict(pobs, policy, cup, layer)
-        except ObservationError as e:
-            log.warning("observation unusable: %s", e)
+        prompt, memory.on_target = "all objects", False
+        fusion = InstanceFusion(views.match_radius, views.min_overlap)
+        first = take()
+        if first is None:
             return None
-        sel = np.isin(pred.grasps.object_id, list(want))
-        ranked = pred.grasps.subset(sel)
-        limit = None if cfg.moment_fraction is None else cfg.moment_fraction * cup.torque_limit
-        grasps, scores = order_for_picking(
-            ranked,
-            pred.scores[sel],
-            failures,
-            load,
-            cfg.load_points,
-            radius=cup.radius,
-            moments=weight_moments(ranked, held) if limit is not None else None,
-            moment_limit=limit,
-        )
-        timings["infer"] += time.perf_counter() - t
-        t = time.perf_counter()
-        unplannable: dict[int, str] = {}
-        plan, chosen, why = plan_first(
-            planner,
-            q_now,
-            np.array(robot.workspace.home),
-            grasps,
-            scene,
-            np.array(robot.workspace.drop_xyz),
-            cfg.top_k,
-            cfg.per_object,
-            held,
-            unplannable,
-        )
-        timings["plan"] += time.perf_counter() - t
-        if plan is not None:
+    memory.seen = [f"instance {i}" for i in np.unique(first.labels[first.labels > 0])]
+    if not first.labels.any() and not index:  # for the error message: what is there at all
+        obs = first.obs
+        depth = perceive(obs, planner, crop).workspace
+        memory.seen = [i.label for i in segmenter.segment(obs.rgb, depth, obs.K, "all objects")]
+    looks = [first]
+    if views.mode == "always" and views.offsets:
+        looks += extra_looks(robot, take, views, timings)
+    while True:
+        found = rank_and_plan(robot, cup, cfg, policy, planner, looks, memory, timings)
+        if found.plan is not None or views.mode != "fallback" or len(looks) > 1:
             break
+        if not views.offsets:
+            break
+        # the first view shows no target or nothing plannable: look from the other views
+        # before the attempt (and so perhaps the run) ends
+        looks += extra_looks(robot, take, views, timings)
+        if len(looks) == 1:
+            break
+    if found.want is None:
+        return None
+    obs = first.obs
     base = dict(
         index=index,
         stamp_ns=stamp,
         observation=obs,
-        cloud_points=pobs.points,
-        cloud_rgb=pobs.rgb,
-        candidate_positions=grasps.position,
-        candidate_rotations=grasps.rotation,
-        candidate_scores=scores,
-        candidate_objects=grasps.object_id,
+        cloud_points=found.points,
+        cloud_rgb=found.rgb,
+        candidate_positions=found.grasps.position,
+        candidate_rotations=found.grasps.rotation,
+        candidate_scores=found.scores,
+        candidate_objects=found.grasps.object_id,
         tf=tf,
         policy=cfg.policy,
-        instances=labels,
+        instances=first.labels,
         segmenter=segmenter.name,
+        details=dict(views=[view_summary(k, lk, found) for k, lk in enumerate(looks)])
+        if len(looks) > 1
+        else {},
     )
-    if len(grasps) == 0:
+    if len(found.grasps) == 0:
         return _not_moved("no grasp", timings, base)
-    if plan is None:
-        n_obj = len(set(grasps.object_id.tolist()))
-        first = why[0] if why else "no candidates"
+    if found.plan is None:
+        why = found.why
+        n_obj = len(set(found.grasps.object_id.tolist()))
+        first_why = why[0] if why else "no candidates"
         rec = _not_moved(
-            f"plan failed ({first}; {len(why)} grasps on {n_obj} visible objects tried)",
+            f"plan failed ({first_why}; {len(why)} grasps on {n_obj} visible objects tried)",
             timings,
             base,
         )
         # per object of this frame (twin: the true object under it), why none of its
         # grasps could be planned
-        truth = None if oracle is None else oracle.truth_masks()
         rec.details["unplannable"] = {
-            credited_object(truth, labels, iid): r for iid, r in unplannable.items()
+            _credit(oracle, looks, iid): r for iid, r in found.unplannable.items()
         }
         return rec
+    plan, chosen, grasps = found.plan, found.chosen, found.grasps
     timings["plan_chosen"] = plan.seconds
     for name, seg in plan.segments.items():  # planned segment durations (replay splits by them)
         timings[f"seg_{name}"] = seg.duration
     iid = int(grasps.object_id[chosen])
-    oid = iid if oracle is None else credited_object(oracle.truth_masks(), labels, iid)
+    oid = iid
+    if oracle is not None:  # credited to the true object under the instance, in its view
+        lk = looks[int(found.view[chosen])]
+        truth = lk.obs.seg if lk.obs.seg is not None else oracle.truth_masks()
+        oid = credited_object(truth, lk.labels, iid)
     if oracle is not None:
         oracle.mark_grasp(grasps.position[chosen], grasps.rotation[chosen][:, 0])
     t_start = robot.now()
@@ -666,6 +703,129 @@ def attempt(
         scene="" if oracle is None else oracle.scene,
         timings=timings,
         **base,
+    )
+
+
+def _credit(oracle: TwinOracle | None, looks: list[Look], iid: int) -> int:
+    """The true object under fused instance ``iid`` (twin: the renderer's masks of the
+    first view that shows it), else ``iid``."""
+    if oracle is None:
+        return iid
+    for lk in looks:
+        if np.any(lk.labels == iid):
+            truth = lk.obs.seg if lk.obs.seg is not None else oracle.truth_masks()
+            return credited_object(truth, lk.labels, iid)
+    return -1
+
+
+@dataclass
+class Ranked:
+    """What :func:`rank_and_plan` found over an attempt's views."""
+
+    want: set[int] | None  #: the targets (fused ids); None: no target in any view
+    points: np.ndarray  #: (N,3) every view's policy points, world frame
+    rgb: np.ndarray | None
+    inst: np.ndarray  #: (N,) their fused instance ids
+    grasps: object  #: the candidates in the loop's order (:class:`sim.grasp.Grasps`)
+    scores: np.ndarray
+    view: np.ndarray  #: (K,) the view each candidate came from
+    plan: PickPlan | None = None
+    chosen: int = -1
+    why: list[str] = field(default_factory=list)
+    unplannable: dict[int, str] = field(default_factory=dict)
+
+
+def rank_and_plan(robot, cup, cfg, policy, planner, looks: list[Look], memory, timings) -> Ranked:
+    """Targets, candidates and the first plannable grasp over ``looks``: each view scored
+    by the policy on its own, the geometry (collisions, loads, failures, what is held)
+    from all of them in the table frame; once more with the fallback layer where nothing
+    plans."""
+    from sim.grasp import Grasps
+
+    points = np.concatenate([lk.pobs.points for lk in looks])
+    inst = np.concatenate([lk.inst for lk in looks])
+    rgbs = [lk.pobs.rgb for lk in looks]
+    rgb = None if any(c is None for c in rgbs) else np.concatenate(rgbs)
+    ids, counts = np.unique(inst[inst > 0], return_counts=True)
+    visible = {int(i) for i, n in zip(ids, counts, strict=True) if n >= cfg.min_points}
+    # failures, mapped onto this attempt's instances by where they happened
+    failures = memory.failures_in(points, inst)
+    n_fail: dict[int, int] = {}
+    for iid, _ in failures:
+        n_fail[iid] = n_fail.get(iid, 0) + 1
+    want = {i for i in visible if cfg.give_up_after is None or n_fail.get(i, 0) < cfg.give_up_after}
+    empty = Grasps.concat([])
+    if not want:
+        return Ranked(None, points, rgb, inst, empty, np.zeros(0), np.zeros(0, int))
+    load = loads(points, inst)
+    held = {int(o): points[inst == o] for o in want}
+    q_now = robot.joint_positions()
+    scene = CollisionScene(points, inst)
+    layers = [cfg.layer] + ([cfg.fallback_layer] if cfg.fallback_layer is not None else [])
+    timings["infer"] = timings["plan"] = 0.0
+    out = Ranked(want, points, rgb, inst, empty, np.zeros(0), np.zeros(0, int))
+    for k, layer in enumerate(layers):
+        # the policy's ranked grasps, in the loop's order; where none of them can be planned,
+        # once more with the relaxed layer (more candidates, a tighter safety margin)
+        timings["layer"] = float(k)  # 1: the fallback layer ranked the logged candidates
+        t = time.perf_counter()
+        parts = []
+        for lk in looks:
+            try:
+                pred = predict(lk.pobs, policy, cup, layer)
+            except ObservationError as e:
+                log.warning("view unusable: %s", e)
+                pred = None
+            if pred is None:
+                parts.append((empty, np.zeros(0)))
+                continue
+            sel = np.isin(pred.grasps.object_id, list(want))
+            parts.append((pred.grasps.subset(sel), pred.scores[sel]))
+        ranked, scores, view = merge_ranked(parts)
+        limit = None if cfg.moment_fraction is None else cfg.moment_fraction * cup.torque_limit
+        order = order_for_picking(
+            ranked,
+            scores,
+            failures,
+            load,
+            cfg.load_points,
+            radius=cup.radius,
+            moments=weight_moments(ranked, held) if limit is not None else None,
+            moment_limit=limit,
+            return_index=True,
+        )
+        out.grasps, out.scores, out.view = ranked.subset(order), scores[order], view[order]
+        timings["infer"] += time.perf_counter() - t
+        t = time.perf_counter()
+        out.unplannable = {}
+        out.plan, out.chosen, out.why = plan_first(
+            planner,
+            q_now,
+            np.array(robot.workspace.home),
+            out.grasps,
+            scene,
+            np.array(robot.workspace.drop_xyz),
+            cfg.top_k,
+            cfg.per_object,
+            held,
+            out.unplannable,
+        )
+        timings["plan"] += time.perf_counter() - t
+        if out.plan is not None:
+            break
+    return out
+
+
+def view_summary(k: int, look: Look, found: Ranked) -> dict:
+    """What the log keeps of view ``k`` of a multi-view attempt (JSON-able)."""
+    return dict(
+        view=k,
+        head=None if look.head is None else [float(x) for x in look.head],
+        cam_to_world=np.asarray(look.obs.cam_to_world, float).round(6).tolist(),
+        stamp_ns=int(look.obs.stamp_ns),
+        instances=int(len(np.unique(look.labels[look.labels > 0]))),
+        points=int(len(look.pobs.points)),
+        candidates=int(np.sum(found.view == k)),
     )
 
 

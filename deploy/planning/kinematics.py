@@ -29,6 +29,9 @@ class IKResult:
     pos_err: float  #: m
     axis_err: float  #: rad
     iterations: int
+    #: indices of the seeds that converged (the solve stops at the first iteration any
+    #: does); () when none did
+    converged: tuple[int, ...] = ()
 
 
 def _rpy_matrix(rpy) -> np.ndarray:
@@ -267,4 +270,4 @@ class FetchKinematics:
         ok = np.nonzero(done)[0]
         ref = seeds[0]
         i = int(ok[np.argmin(np.abs(q[ok] - ref).sum(axis=1))])
-        return IKResult(q[i].copy(), float(pos_err[i]), float(ang[i]), it)
+        return IKResult(q[i].copy(), float(pos_err[i]), float(ang[i]), it, tuple(map(int, ok)))

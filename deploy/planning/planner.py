@@ -52,6 +52,15 @@ class PlanConfig:
     #: the carry, tried in turn until the carried object clears the scene
     ik_seeds: int = 48
     seed: int = 0
+    #: tip positions (table frame, m; cup pointing down) the arm may pass through where a
+    #: direct joint-space move would hit the table, the pile or the robot's own body. From
+    #: the rest pose beside the head, direct moves swept the upper arm through the head on
+    #: 9 of 48 benchmark targets (``benchmarks/bench_planning.py``)
+    hubs: tuple[tuple[float, float, float], ...] = (
+        (-0.10, 0.0, 0.40),
+        (-0.15, -0.20, 0.45),
+        (-0.15, 0.20, 0.45),
+    )
 
 
 class CollisionScene:
@@ -202,6 +211,8 @@ class Planner:
         # fresh one per target 39)
         self._good: list[np.ndarray] = []
         self._ik_s = self._ruckig_s = 0.0  # time spent in IK and in ruckig, for PickPlan
+        self._home = np.asarray(workspace.home, float) if workspace.home else None
+        self._hubs: list[np.ndarray] | None = None  # solved on first use, from the config only
 
     # ------------------------------------------------------------------ pieces
     def fresh(self) -> None:
@@ -209,20 +220,63 @@ class Planner:
         several :meth:`solve` calls (:meth:`plan_pick` does)."""
         self._good.clear()
 
+    def hub_configs(self) -> list[np.ndarray]:
+        """Joint positions of the :attr:`PlanConfig.hubs` the arm can reach, free of the
+        table and of the robot's body: each solved once per planner, seeded from the
+        workspace's rest pose, so they depend on the configuration alone (history-free)."""
+        if self._hubs is None:
+            self._hubs = []
+            down = np.array([0.0, 0.0, -1.0])
+            for h in self.cfg.hubs:
+                first = [] if self._home is None else [self._home]
+                seeds = np.concatenate([np.array(first).reshape(-1, 8), self._random_seeds])
+                r = self.kin.ik(np.asarray(h, float), down, seeds)
+                if r.q is None:
+                    continue
+                if self.config_free(r.q):
+                    self._hubs.append(r.q)
+        return self._hubs
+
+    def routes(self, q0: np.ndarray, q1: np.ndarray) -> list[list[np.ndarray]]:
+        """Joint waypoints to try, in turn, for a free move q0 -> q1: direct, then through
+        each hub (:meth:`hub_configs`)."""
+        return [[q0, q1]] + [[q0, h, q1] for h in self.hub_configs()]
+
     def seeds(self, *first: np.ndarray) -> np.ndarray:
         s = [np.asarray(f, float) for f in first if f is not None] + self._good[-16:]
         return np.concatenate([np.array(s).reshape(-1, 8), self._random_seeds])
 
-    def solve(self, position, approach, *first, local: bool = False) -> np.ndarray | None:
+    def solve(
+        self, position, approach, *first, local: bool = False, free: bool = False
+    ) -> np.ndarray | None:
         """IK from the given seeds first; ``local``: only from them (stay on their branch,
-        as a straight segment must)."""
+        as a straight segment must). ``free``: the solution must not put the arm into
+        itself or the robot's body; where the first one does, the seeds that converged
+        are dropped and the rest solved again (up to :attr:`free_tries` times): the
+        solution nearest the rest pose holds the upper arm beside the head."""
         t = time.perf_counter()
         seeds = np.array(first, float).reshape(-1, 8) if local else self.seeds(*first)
-        r = self.kin.ik(position, approach, seeds)
+        q = None
+        for _ in range(self.free_tries if free else 1):
+            r = self.kin.ik(position, approach, seeds)
+            if r.q is None or not free or self.config_free(r.q):
+                q = r.q
+                break
+            seeds = np.delete(seeds, list(r.converged), axis=0)
+            if not len(seeds):
+                break
         self._ik_s += time.perf_counter() - t
-        if r.q is not None:
-            self._good.append(r.q)
-        return r.q
+        if q is not None:
+            self._good.append(q)
+        return q
+
+    #: IK attempts of a ``free`` :meth:`solve`
+    free_tries = 3
+
+    def config_free(self, q: np.ndarray) -> bool:
+        """The arm at ``q`` (8,) clears itself and the robot's body."""
+        c, r = self.sphere_centres(np.asarray(q, float)[None])
+        return self_collision(c, r) is None and body_collision(self.kin, q[None], c, r) is None
 
     def segment(self, q0: np.ndarray, q1: np.ndarray, scale: float = 1.0) -> JointTrajectory:
         """Jerk-limited time-optimal rest-to-rest motion q0 -> q1 (ruckig), sampled at dt."""
@@ -374,7 +428,7 @@ class Planner:
         p_contact = p + cfg.press * a
         for back in (cfg.pregrasp, cfg.pregrasp_near):
             p_pre = p - back * a
-            q_pre = self.solve(p_pre, a, q_now, q_home)
+            q_pre = self.solve(p_pre, a, q_now, q_home, free=True)
             if q_pre is not None:
                 break
         if q_pre is None:
@@ -382,7 +436,7 @@ class Planner:
         # via points above the pre-grasp keep the transit clear of the table and the pile
         vias = []
         for h in cfg.via_heights:
-            qv = self.solve(p_pre + np.array([0.0, 0.0, h]), a, q_pre)
+            qv = self.solve(p_pre + np.array([0.0, 0.0, h]), a, q_pre, free=True)
             if qv is not None:
                 vias.append(qv)
         if not vias:
@@ -401,12 +455,12 @@ class Planner:
         # carry the object with the cup as it was at the lift (its weight's moment about the
         # cup then stays the one the lift has held): a drop pose with the grasp's approach
         # axis, or with the cup pointing down if that one is out of reach
-        q_drop = self.solve(np.asarray(drop, float), a, lift[-1], local=True)
+        q_drop = self.solve(np.asarray(drop, float), a, lift[-1], local=True, free=True)
         if q_drop is None:
-            q_drop = self.solve(np.asarray(drop, float), a, lift[-1], q_home)
+            q_drop = self.solve(np.asarray(drop, float), a, lift[-1], q_home, free=True)
         if q_drop is None:
             q_drop = self.solve(
-                np.asarray(drop, float), np.array([0.0, 0.0, -1.0]), lift[-1], q_home
+                np.asarray(drop, float), np.array([0.0, 0.0, -1.0]), lift[-1], q_home, free=True
             )
         if q_drop is None:
             return PlanFailure("drop point unreachable", time.perf_counter() - t0)
@@ -421,7 +475,7 @@ class Planner:
             "approach": chain([q_pre, *approach], cfg.slow),
             "lift": chain([approach[-1], *lift], cfg.slow),
             "place": None,
-            "home": self.segment(q_drop, q_home),
+            "home": None,
         }
         held_local = np.zeros((0, 3))
         if held is not None and len(held):
@@ -430,14 +484,14 @@ class Planner:
         # near the contact the cup and tool touch the target by design
         near = (p, 0.03)
         why = None
-        for q_via in vias:  # the first via point whose transit is clear
-            transit = JointTrajectory.concat(
-                [self.segment(q_now, q_via), self.segment(q_via, q_pre)]
-            )
-            why = self.collides(transit, scene)
-            if why is None:
+        # the first via point whose transit is clear, direct or through a hub
+        for route in (r + [q_pre] for q_via in vias for r in self.routes(q_now, q_via)):
+            transit = chain(route, 1.0)
+            w = self.collides(transit, scene)
+            if w is None:
                 segs["transit"] = transit
                 break
+            why = why or w  # the direct route's reason is the one reported
         if segs["transit"] is None:
             return PlanFailure(f"transit: {why}", time.perf_counter() - t0)
         for name, excl, skip in (
@@ -447,7 +501,7 @@ class Planner:
             why = self.collides(segs[name], scene, skip, *excl)
             if why:
                 return PlanFailure(f"{name}: {why}", time.perf_counter() - t0)
-        why = "no raise above the lift is reachable"
+        why = None
         for up in cfg.carry_raise:  # the lowest raise whose carry clears the scene, arm, object
             r = []
             if up > 0:  # straight up from the top of the lift (planned only where needed)
@@ -455,16 +509,30 @@ class Planner:
                 if r is None:
                     continue
             top = r[-1] if r else lift[-1]
-            carry = self.segment(top, q_drop, cfg.carry)
-            why = self.collides(carry, scene, False, target) or self.carried_hits(
-                carry, held_local, scene, target
-            )
-            if why is None:
-                up = [chain([lift[-1], *r], cfg.slow)] if r else []
-                segs["place"] = JointTrajectory.concat([*up, carry])
+            for route in self.routes(top, q_drop):  # direct, then through a hub
+                carry = chain(route, cfg.carry)
+                w = self.collides(carry, scene, False, target) or self.carried_hits(
+                    carry, held_local, scene, target
+                )
+                if w is None:
+                    up_seg = [chain([lift[-1], *r], cfg.slow)] if r else []
+                    segs["place"] = JointTrajectory.concat([*up_seg, carry])
+                    break
+                why = why or w  # the lowest raise's direct route is the reason reported
+            if segs["place"] is not None:
                 break
+        why = why or "no raise above the lift is reachable"
         if segs["place"] is None:
             return PlanFailure(f"place: {why}", time.perf_counter() - t0)
+        # back home from the drop point: checked like the rest (it passes the head)
+        for route in self.routes(q_drop, q_home):
+            home = chain(route, 1.0)
+            why = self.collides(home, None)
+            if why is None:
+                segs["home"] = home
+                break
+        else:
+            return PlanFailure(f"home: {why}", time.perf_counter() - t0)
         t_ik, t_rk = self._ik_s - ik0, self._ruckig_s - rk0
         key = dict(pre=q_pre, contact=approach[-1], lift=lift[-1], drop=q_drop)
         return PickPlan(segs, key, time.perf_counter() - t0, t_ik, t_rk)

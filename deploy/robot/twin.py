@@ -531,6 +531,42 @@ class SimFetch:
             j.set_drive_target(float(qk))
             j.set_drive_velocity_target(float(vk))
 
+    def point_head(self, q: np.ndarray) -> ExecResult:
+        """Turn the head to (pan, tilt) ``q`` along a jerk-limited trajectory within the
+        head's limits (:func:`deploy.views.head_motion`), then let it settle; refused
+        (nothing moves) where ``q`` is beyond the joints' range."""
+        from deploy.views import head_motion
+
+        lim = self.description.limits(tuple(HEAD_JOINTS))
+        q = np.asarray(q, float)
+        if q.shape != (2,) or np.any(q < lim.lower) or np.any(q > lim.upper):
+            return ExecResult(
+                empty_trajectory(HEAD_JOINTS),
+                False,
+                f"head target {q} outside the pan/tilt range {lim.lower} .. {lim.upper}",
+            )
+        traj = head_motion(self.head_positions(), q, lim)
+        dt = self.cfg.timestep
+        ts = np.arange(int(np.ceil(traj.duration / dt)) + 1) * dt
+        rec_t, rec_q = [], []
+        t0 = self.sim_time
+        for k, t in enumerate(np.minimum(ts, traj.duration)):
+            qk = [np.interp(t, traj.times, traj.positions[:, i]) for i in range(2)]
+            vk = [np.interp(t, traj.times, traj.velocities[:, i]) for i in range(2)]
+            self.drive_head(np.array(qk), np.array(vk))
+            self._step()
+            if k % self.cfg.record_every == 0:
+                rec_t.append(self.sim_time - t0)
+                rec_q.append(self.head_positions())
+        self.drive_head(q)
+        for _ in range(round(0.3 / dt)):  # the camera still after the move
+            self._step()
+        rec_t.append(self.sim_time - t0)
+        rec_q.append(self.head_positions())
+        z = np.zeros((len(rec_t), 2))
+        done = JointTrajectory(list(HEAD_JOINTS), np.array(rec_t), np.array(rec_q), z, z)
+        return ExecResult(done, True)
+
     def wait(self, seconds: float) -> None:
         """Hold the current targets for ``seconds`` of simulated time (e.g. vacuum build-up)."""
         for _ in range(max(1, round(seconds / self.cfg.timestep))):

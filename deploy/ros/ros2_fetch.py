@@ -87,6 +87,7 @@ class Ros2Config:
     vacuum_state_topic: str = "/vacuum/state"
     arm_action: str = "/arm_with_torso_controller/follow_joint_trajectory"
     head_action: str = "/head_controller/follow_joint_trajectory"
+    head_settle_s: float = 0.3  #: s the head holds still after a move before a frame is used
     sync_tolerance_s: float = 0.05
     goal_time_tolerance_s: float = 0.5
     observe_timeout_s: float = 5.0
@@ -855,6 +856,37 @@ class Ros2Fetch:
         except LimitError as e:
             return ExecResult(empty_trajectory(traj.joint_names), completed=False, reason=str(e))
         return self._send(self._arm, traj, until)
+
+    def head_positions(self) -> np.ndarray:
+        """The head's (pan, tilt) from /joint_states, rad."""
+        self._check_spinning()
+        names = list(self.description.head_joints)
+        deadline = time.monotonic() + self.cfg.observe_timeout_s
+        while True:
+            with self._lock:
+                if self._joints.has(names) or time.monotonic() > deadline:
+                    return self._joints.positions(names)  # raises, naming the joints
+            time.sleep(0.01)
+
+    def point_head(self, q: np.ndarray) -> ExecResult:
+        """Turn the head to (pan, tilt) ``q``: a jerk-limited trajectory within the
+        description's head limits (:func:`deploy.views.head_motion`) sent to the head
+        controller, then ``settle_s`` for the camera to stop; refused beyond the range."""
+        from deploy.views import head_motion
+
+        names = tuple(self.description.head_joints)
+        lim = self.description.limits(names)
+        q = np.asarray(q, float)
+        if q.shape != (len(names),) or np.any(q < lim.lower) or np.any(q > lim.upper):
+            return ExecResult(
+                empty_trajectory(names),
+                False,
+                f"head target {q} outside {lim.lower} .. {lim.upper}",
+            )
+        res = self._send(self._head, head_motion(self.head_positions(), q, lim))
+        if res.completed:
+            self.wait(self.cfg.head_settle_s)
+        return res
 
     def seal_strain(self) -> float | None:
         """None: the Fetch interface here reports the seal as sensed or not

@@ -52,3 +52,51 @@ def test_the_arm_must_clear_the_robot_s_head_torso_and_base():
     # and a segment through a body collision is refused by the planner's check
     why = planner.collides(planner.segment(tuck, old_home), None)
     assert why is not None and "self-collision" in why
+
+
+def test_a_pre_grasp_whose_nearest_solution_hits_the_head_is_solved_clear_of_it():
+    """From the rest pose beside the head, the IK solution nearest it can keep the upper arm
+    in the head; ``free`` solves drop those seeds and solve again (9 of 48 benchmark targets
+    failed on it)."""
+    ws = load_workspace()
+    planner = make_planner(ws, load_cup())
+    home = np.array(ws.home, float)
+    p, a = np.array([-0.21, -0.06, 0.11]), np.array([0.0, -0.1, -1.0])
+    a /= np.linalg.norm(a)
+    q_near = planner.solve(p, a, home, home)
+    assert q_near is not None and not planner.config_free(q_near)
+    planner.fresh()
+    q = planner.solve(p, a, home, home, free=True)
+    assert q is not None and planner.config_free(q)
+    tip = planner.kin.fk(q)
+    assert np.linalg.norm(tip[:3, 3] - p) < 2e-3 and tip[:3, 0] @ a > 0.999
+    # the whole pick from the rest pose plans, and no segment of it touches the body
+    plan = planner.plan_pick(home, home, p, _frame(a), None, None, np.array(ws.drop_xyz))
+    assert not hasattr(plan, "reason"), plan.reason
+    for name, seg in plan.segments.items():
+        assert planner.collides(seg, None) is None, name
+
+
+def test_the_hubs_are_clear_of_the_body_and_the_same_for_every_planner():
+    ws = load_workspace()
+    a, b = make_planner(ws, load_cup()), make_planner(ws, load_cup())
+    b.plan_pick(  # b has planned before: its hubs must not depend on it
+        np.array(ws.home),
+        np.array(ws.home),
+        np.array([0.0, 0.0, 0.05]),
+        _frame([0, 0, -1.0]),
+        None,
+        None,
+        np.array(ws.drop_xyz),
+    )
+    ha, hb = a.hub_configs(), b.hub_configs()
+    assert len(ha) >= 2 and len(ha) == len(hb)
+    for x, y in zip(ha, hb, strict=True):
+        assert np.allclose(x, y) and a.config_free(x)
+        assert a.kin.fk(x)[:3, 0] @ np.array([0, 0, -1.0]) > 0.99  # the cup points down
+
+
+def _frame(approach):
+    from sim.grasp import frame_from_approach
+
+    return frame_from_approach(np.asarray(approach, float)[None])[0]
