@@ -8,6 +8,7 @@
 #   (exact depth, exact calibration) | calibrated (realistic, the camera calibrated in the
 #   twin: $CALIBRATION_FILE) | exact-camera (Carmine depth, exact calibration). SEGMENTER: geometric (default: masks from RGB-D alone)
 #   | sim (the renderer's masks). Defaults 10 10 10 "analytic dexnet" realistic geometric.
+# VIEWS (environment): the head views per attempt, `--views` (default fallback).
 # Scene seeds are 1000, 1001, ...; logs go to ${DEPLOY_RUNS:-runs/deploy}/SENSING/SEGMENTER/POLICY/.
 # A finished run leaves NAME.mcap.done: rerunning skips it, so the script resumes, and a
 # larger count only adds scenes. An interrupted scene is run again from the start.
@@ -15,6 +16,7 @@ set -uo pipefail
 cd "$(dirname "$0")/.."
 N1=${1:-10}; N2=${2:-10}; N3=${3:-10}; POLICIES=${4:-"analytic dexnet"}; SENSING=${5:-realistic}
 SEG=${6:-geometric}
+VIEWS=${VIEWS:-fallback}
 case "$SEG" in geometric|sim) ;; *) echo "SEGMENTER must be geometric or sim, got '$SEG'" >&2; exit 2 ;; esac
 case "$SENSING" in
   realistic) FLAGS=(--depth-model carmine --calibration-error) ;;
@@ -38,7 +40,7 @@ run() {  # policy preset scenes
     [ -s "$f.done" ] && continue
     t0=$(date +%s)
     if .venv/bin/deploy pick-all --robot sim --policy "$p" --scene $((1000 + s)) --preset "$preset" \
-        --segmenter "$SEG" "${FLAGS[@]}" --log "$f" --overwrite --json > "$f.json"; then
+        --segmenter "$SEG" --views "$VIEWS" "${FLAGS[@]}" --log "$f" --overwrite --json > "$f.json"; then
       echo "$(( $(date +%s) - t0 ))" > "$f.done"
       echo "$SENSING $p $preset scene $s: $(python3 -c "import json; r=json.load(open('$f.json')); print(r['successes'], '/', r['attempts'], 'picked', r['objects_picked'], '/', r['scene']['objects'], round(r['seconds']), 's')")"
     else
