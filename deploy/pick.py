@@ -33,6 +33,7 @@ from deploy.types import (
     RobotObservation,
     TwinOracle,
     VacuumEvent,
+    ViewFrame,
     empty_trajectory,
 )
 from deploy.views import InstanceFusion, ViewConfig, instance_points, merge_ranked, relabel
@@ -650,6 +651,7 @@ def attempt(
         details=dict(views=[view_summary(k, lk, found) for k, lk in enumerate(looks)])
         if len(looks) > 1
         else {},
+        views=[ViewFrame(lk.obs, lk.labels, lk.head) for lk in looks[1:]],
     )
     if len(found.grasps) == 0:
         return _not_moved("no grasp", timings, base)
@@ -735,13 +737,21 @@ class Ranked:
     unplannable: dict[int, str] = field(default_factory=dict)
 
 
-def rank_and_plan(robot, cup, cfg, policy, planner, looks: list[Look], memory, timings) -> Ranked:
-    """Targets, candidates and the first plannable grasp over ``looks``: each view scored
-    by the policy on its own, the geometry (collisions, loads, failures, what is held)
-    from all of them in the table frame; once more with the fallback layer where nothing
-    plans."""
-    from sim.grasp import Grasps
+@dataclass
+class Fused:
+    """An attempt's views as one scene in the table frame (what the geometry uses)."""
 
+    points: np.ndarray  #: (N,3) every view's policy points
+    rgb: np.ndarray | None
+    inst: np.ndarray  #: (N,) their fused instance ids
+    want: set[int]  #: the targets: visible, not given up on (empty: none)
+    failures: list  #: (fused instance id, spot) of each failure so far
+    load: dict[int, int]  #: per target, voxels of others on it (:func:`loads`)
+    held: dict[int, np.ndarray]  #: per target, its points (carried volume, weight)
+
+
+def fuse_looks(looks: list[Look], memory: LoopMemory, cfg: PickConfig) -> Fused:
+    """The targets and the shared geometry of ``looks`` (the loop's and replay's)."""
     points = np.concatenate([lk.pobs.points for lk in looks])
     inst = np.concatenate([lk.inst for lk in looks])
     rgbs = [lk.pobs.rgb for lk in looks]
@@ -754,47 +764,74 @@ def rank_and_plan(robot, cup, cfg, policy, planner, looks: list[Look], memory, t
     for iid, _ in failures:
         n_fail[iid] = n_fail.get(iid, 0) + 1
     want = {i for i in visible if cfg.give_up_after is None or n_fail.get(i, 0) < cfg.give_up_after}
-    empty = Grasps.concat([])
-    if not want:
-        return Ranked(None, points, rgb, inst, empty, np.zeros(0), np.zeros(0, int))
-    load = loads(points, inst)
+    load = loads(points, inst) if want else {}
     held = {int(o): points[inst == o] for o in want}
+    return Fused(points, rgb, inst, want, failures, load, held)
+
+
+def rank_views(looks: list[Look], fused: Fused, policy, cup, cfg: PickConfig, layer):
+    """The candidates of every view on the targets, in the order the loop tries them:
+    each view scored by the policy on its own, merged best of each object first
+    (:func:`deploy.views.merge_ranked`), then regrouped by :func:`order_for_picking`.
+    Returns (Grasps, scores, view of each)."""
+    from sim.grasp import Grasps
+
+    empty = Grasps.concat([])
+    parts = []
+    for lk in looks:
+        try:
+            pred = predict(lk.pobs, policy, cup, layer)
+        except ObservationError as e:
+            log.warning("view unusable: %s", e)
+            parts.append((empty, np.zeros(0)))
+            continue
+        sel = np.isin(pred.grasps.object_id, list(fused.want))
+        parts.append((pred.grasps.subset(sel), pred.scores[sel]))
+    ranked, scores, view = merge_ranked(parts)
+    limit = None if cfg.moment_fraction is None else cfg.moment_fraction * cup.torque_limit
+    order = order_for_picking(
+        ranked,
+        scores,
+        fused.failures,
+        fused.load,
+        cfg.load_points,
+        radius=cup.radius,
+        moments=weight_moments(ranked, fused.held) if limit is not None else None,
+        moment_limit=limit,
+        return_index=True,
+    )
+    return ranked.subset(order), scores[order], view[order]
+
+
+def rank_and_plan(robot, cup, cfg, policy, planner, looks: list[Look], memory, timings) -> Ranked:
+    """Targets, candidates and the first plannable grasp over ``looks``
+    (:func:`fuse_looks`, :func:`rank_views`, :func:`plan_first`); once more with the
+    fallback layer where nothing plans."""
+    from sim.grasp import Grasps
+
+    fused = fuse_looks(looks, memory, cfg)
+    empty = Grasps.concat([])
+    out = Ranked(
+        fused.want or None,
+        fused.points,
+        fused.rgb,
+        fused.inst,
+        empty,
+        np.zeros(0),
+        np.zeros(0, int),
+    )
+    if not fused.want:
+        return out
     q_now = robot.joint_positions()
-    scene = CollisionScene(points, inst)
+    scene = CollisionScene(fused.points, fused.inst)
     layers = [cfg.layer] + ([cfg.fallback_layer] if cfg.fallback_layer is not None else [])
     timings["infer"] = timings["plan"] = 0.0
-    out = Ranked(want, points, rgb, inst, empty, np.zeros(0), np.zeros(0, int))
     for k, layer in enumerate(layers):
         # the policy's ranked grasps, in the loop's order; where none of them can be planned,
         # once more with the relaxed layer (more candidates, a tighter safety margin)
         timings["layer"] = float(k)  # 1: the fallback layer ranked the logged candidates
         t = time.perf_counter()
-        parts = []
-        for lk in looks:
-            try:
-                pred = predict(lk.pobs, policy, cup, layer)
-            except ObservationError as e:
-                log.warning("view unusable: %s", e)
-                pred = None
-            if pred is None:
-                parts.append((empty, np.zeros(0)))
-                continue
-            sel = np.isin(pred.grasps.object_id, list(want))
-            parts.append((pred.grasps.subset(sel), pred.scores[sel]))
-        ranked, scores, view = merge_ranked(parts)
-        limit = None if cfg.moment_fraction is None else cfg.moment_fraction * cup.torque_limit
-        order = order_for_picking(
-            ranked,
-            scores,
-            failures,
-            load,
-            cfg.load_points,
-            radius=cup.radius,
-            moments=weight_moments(ranked, held) if limit is not None else None,
-            moment_limit=limit,
-            return_index=True,
-        )
-        out.grasps, out.scores, out.view = ranked.subset(order), scores[order], view[order]
+        out.grasps, out.scores, out.view = rank_views(looks, fused, policy, cup, cfg, layer)
         timings["infer"] += time.perf_counter() - t
         t = time.perf_counter()
         out.unplannable = {}
@@ -807,7 +844,7 @@ def rank_and_plan(robot, cup, cfg, policy, planner, looks: list[Look], memory, t
             np.array(robot.workspace.drop_xyz),
             cfg.top_k,
             cfg.per_object,
-            held,
+            fused.held,
             out.unplannable,
         )
         timings["plan"] += time.perf_counter() - t
@@ -821,7 +858,7 @@ def view_summary(k: int, look: Look, found: Ranked) -> dict:
     return dict(
         view=k,
         head=None if look.head is None else [float(x) for x in look.head],
-        cam_to_world=np.asarray(look.obs.cam_to_world, float).round(6).tolist(),
+        cam_to_world=np.asarray(look.obs.cam_to_world, float).tolist(),
         stamp_ns=int(look.obs.stamp_ns),
         instances=int(len(np.unique(look.labels[look.labels > 0]))),
         points=int(len(look.pobs.points)),

@@ -209,6 +209,17 @@ class TwinOracle(Protocol):
 
 
 @dataclass
+class ViewFrame:
+    """A further head view of a multi-view attempt (:mod:`deploy.views`); the first view is
+    the record's ``observation``."""
+
+    observation: RobotObservation
+    #: int32 (H,W) the segmenter's instances, their ids fused with the other views'
+    instances: np.ndarray
+    head: np.ndarray | None = None  #: (pan, tilt) rad when it was taken
+
+
+@dataclass
 class AttemptRecord:
     """One pick attempt, as logged (one MCAP record per attempt)."""
 
@@ -239,5 +250,9 @@ class AttemptRecord:
     instances: np.ndarray | None = None
     segmenter: str = ""  #: the segmenter's name (policy.segmentation)
     #: what a task other than picking records about the attempt, JSON-able (a testboard
-    #: trial: the cell, the candidate, both models' verdicts); {} for a pick
+    #: trial: the cell, the candidate, both models' verdicts; a multi-view pick: each
+    #: view's head pose and camera pose under "views"); {} for a pick
     details: dict = field(default_factory=dict)
+    #: the further head views the attempt took (``instances`` then hold the first view's
+    #: fused ids); [] for one view
+    views: list[ViewFrame] = field(default_factory=list)

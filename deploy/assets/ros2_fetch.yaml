@@ -21,6 +21,7 @@ vacuum_state_topic: /vacuum/state  # std_msgs/Bool (true = seal sensed)
 # control_msgs/action/FollowJointTrajectory servers.
 arm_action: /arm_with_torso_controller/follow_joint_trajectory
 head_action: /head_controller/follow_joint_trajectory
+head_settle_s: 0.3  # s the head holds still after a move (--views) before a frame is used
 
 # The controllers' joints, their limits and the start tolerance are the robot's, not its
 # interfaces': they come from the robot description (deploy/assets/fetch_suction.yaml).

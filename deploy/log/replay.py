@@ -9,7 +9,6 @@ from __future__ import annotations
 import numpy as np
 
 from deploy.log.trial_log import TrialLogError, read_trials
-from policy.layer import predict
 from policy.policies import get_policy
 from sim.errors import ConfigError, SimError
 from sim.suction.cup import CupSpec, load_cup
@@ -84,42 +83,34 @@ def replay_log(path, execute: bool = False, top: int = 5) -> dict:
         run = logged_run(meta, path)
         cal = run.camera_calibration
         twin = SimFetch(run.twin, cup, None if cal is None else calibration_from_data(cal, path))
-    from deploy.pick import (
-        LoopMemory,
-        loads,
-        order_for_picking,
-        to_policy_observation,
-    )
+    from deploy.pick import Look, LoopMemory, fuse_looks, rank_views, to_policy_observation
     from policy.surface import instance_ids
 
     pick_cfg = logged_run(meta, path).pick
-    load_points = pick_cfg.load_points
+    depth_model = meta.get("sensing", {}).get("depth_model", "ideal")
     rows = []
     memory = LoopMemory()  # the failures as the loop knew them before each attempt
     for rec in tf.attempts:
         row = dict(index=rec.index, logged_success=rec.success, logged_reason=rec.reason)
-        obs = rec.observation
-        # the policy estimates the surface with the logged camera's noise figures
-        obs.depth_model = meta.get("sensing", {}).get("depth_model", "ideal")
         # the masks the loop used: the segmenter's (logs before it: the renderer's)
-        masks = rec.instances if rec.instances is not None else obs.seg
+        masks = rec.instances if rec.instances is not None else rec.observation.seg
         if masks is None:
             row["ranking"] = "not checked (no masks logged)"
         else:
-            pobs = to_policy_observation(obs, masks, crop, planner)
+            # every view the attempt took, as the loop saw them: the same fusion, ranking
+            # and order (failed spots, loads, weight moments) as deploy.pick
+            looks = []
+            for obs, labels in [(rec.observation, masks)] + [
+                (v.observation, v.instances) for v in rec.views
+            ]:
+                # the policy estimates the surface with the logged camera's noise figures
+                obs.depth_model = depth_model
+                pobs = to_policy_observation(obs, labels, crop, planner)
+                looks.append(Look(obs, None, labels, pobs, instance_ids(pobs)))
             layer = pick_cfg.fallback_layer if rec.timings.get("layer") == 1 else pick_cfg.layer
-            pred = predict(pobs, policy, cup, layer)
-            keep = np.isin(pred.grasps.object_id, np.unique(rec.candidate_objects))
-            # the loop's order: failed spots dropped, failed and loaded objects last
-            inst = instance_ids(pobs)
-            grasps, _ = order_for_picking(
-                pred.grasps.subset(keep),
-                pred.scores[keep],
-                memory.failures_in(pobs.points, inst),
-                loads(pobs.points, inst),
-                load_points,
-                radius=cup.radius,
-            )
+            fused = fuse_looks(looks, memory, pick_cfg)
+            grasps, _, _ = rank_views(looks, fused, policy, cup, pick_cfg, layer)
+            row["views"] = len(looks)
             row["same_ranking"] = same_top(
                 grasps.object_id,
                 grasps.position,

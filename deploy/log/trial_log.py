@@ -75,7 +75,7 @@ from mcap.writer import CompressionType
 from mcap.writer import Writer as McapWriter
 
 from deploy.ros import messages as rm
-from deploy.types import AttemptRecord, RobotObservation, VacuumEvent
+from deploy.types import AttemptRecord, RobotObservation, VacuumEvent, ViewFrame
 from sim.errors import SimError
 from sim.files import json_default
 
@@ -94,6 +94,13 @@ TOPIC_SEG = "/head_camera/seg/image_raw"
 TOPIC_INSTANCES = "/head_camera/instances/image_raw"
 TOPIC_INFO = "/head_camera/rgb/camera_info"
 TOPIC_DEPTH_INFO = "/head_camera/depth/camera_info"
+#: a multi-view attempt's further head views (deploy.views), in the order taken; each
+#: view's camera pose and head pose are in the outcome's details["views"]
+TOPIC_VIEW_RGB = "/head_camera/views/rgb/image_raw"
+TOPIC_VIEW_DEPTH = "/head_camera/views/depth/image_raw"
+TOPIC_VIEW_SEG = "/head_camera/views/seg/image_raw"
+TOPIC_VIEW_INSTANCES = "/head_camera/views/instances/image_raw"
+TOPIC_VIEW_INFO = "/head_camera/views/rgb/camera_info"
 TOPIC_JOINTS = "/joint_states"
 TOPIC_CLOUD = "/cloud"
 TOPIC_CANDIDATES = "/grasp/candidates"
@@ -112,6 +119,11 @@ TOPIC_TYPES: dict[str, str] = {
     TOPIC_INSTANCES: "sensor_msgs/msg/Image",
     TOPIC_INFO: "sensor_msgs/msg/CameraInfo",
     TOPIC_DEPTH_INFO: "sensor_msgs/msg/CameraInfo",
+    TOPIC_VIEW_RGB: "sensor_msgs/msg/Image",
+    TOPIC_VIEW_DEPTH: "sensor_msgs/msg/Image",
+    TOPIC_VIEW_SEG: "sensor_msgs/msg/Image",
+    TOPIC_VIEW_INSTANCES: "sensor_msgs/msg/Image",
+    TOPIC_VIEW_INFO: "sensor_msgs/msg/CameraInfo",
     TOPIC_JOINTS: "sensor_msgs/msg/JointState",
     TOPIC_CLOUD: "sensor_msgs/msg/PointCloud2",
     TOPIC_CANDIDATES: "geometry_msgs/msg/PoseArray",
@@ -215,6 +227,26 @@ def attempt_messages(rec: AttemptRecord) -> list[tuple[str, Any, int]]:
     msgs.append(
         (TOPIC_CLOUD, rm.to_point_cloud2(rec.cloud_points, rec.cloud_rgb, t_obs, WORLD), t_obs)
     )
+    if rec.views and len((rec.details or {}).get("views", [])) != len(rec.views) + 1:
+        raise ValueError(
+            f"{len(rec.views)} further views but details['views'] describes "
+            f"{len((rec.details or {}).get('views', []))}: it must hold every view, the first too"
+        )
+    for v in rec.views:  # the further head views, each at its own stamp
+        o, t_v = v.observation, int(v.observation.stamp_ns)
+        vh, vw = o.depth.shape[:2]
+        msgs += [
+            (TOPIC_VIEW_RGB, rm.to_rgb_image(o.rgb, t_v, o.frame_id), t_v),
+            (TOPIC_VIEW_INFO, rm.to_camera_info(o.K, vw, vh, t_v, o.frame_id), t_v),
+            (
+                TOPIC_VIEW_DEPTH,
+                rm.to_depth_image(o.depth, t_v, o.frame_id, o.depth_encoding),
+                t_v,
+            ),
+            (TOPIC_VIEW_INSTANCES, rm.to_label_image(v.instances, t_v, o.frame_id), t_v),
+        ]
+        if o.seg is not None:
+            msgs.append((TOPIC_VIEW_SEG, rm.to_label_image(o.seg, t_v, o.frame_id), t_v))
     k = len(rec.candidate_scores)
     if len(rec.candidate_positions) != k or len(rec.candidate_objects) != k:
         raise ValueError(
@@ -529,6 +561,7 @@ def _rebuild(msgs: dict[str, list[Any]], out: dict[str, Any]) -> AttemptRecord:
             f"{len(out['vacuum_on'])} vacuum events"
         )
     plan, executed = one(TOPIC_PLAN, False), one(TOPIC_EXECUTED, False)
+    views = _rebuild_views(msgs, out, js)
     return AttemptRecord(
         index=int(out["index"]),
         stamp_ns=int(out["stamp_ns"]),
@@ -558,7 +591,45 @@ def _rebuild(msgs: dict[str, list[Any]], out: dict[str, Any]) -> AttemptRecord:
         instances=None if inst_msg is None else rm.from_label_image(inst_msg),
         segmenter=str(out.get("segmenter", "")),
         details=dict(out.get("details") or {}),
+        views=views,
     )
+
+
+def _rebuild_views(msgs: dict[str, list[Any]], out: dict[str, Any], js) -> list[ViewFrame]:
+    """The further head views of a multi-view attempt (none: [])."""
+    rgbs = msgs.get(TOPIC_VIEW_RGB, [])
+    if not rgbs:
+        return []
+    infos, depths = msgs.get(TOPIC_VIEW_INFO, []), msgs.get(TOPIC_VIEW_DEPTH, [])
+    insts, segs = msgs.get(TOPIC_VIEW_INSTANCES, []), msgs.get(TOPIC_VIEW_SEG, [])
+    about = ((out.get("details") or {}).get("views") or [])[1:]
+    if not len(rgbs) == len(infos) == len(depths) == len(insts) == len(about) or (
+        segs and len(segs) != len(rgbs)
+    ):
+        raise ValueError(
+            f"attempt {out.get('index')}: {len(rgbs)} view images, {len(infos)} camera infos, "
+            f"{len(depths)} depths, {len(insts)} instance images, {len(about)} view records"
+        )
+    views = []
+    for k, m in enumerate(rgbs):
+        stamp, frame = rm.from_header(m.header)
+        obs = RobotObservation(
+            rgb=rm.from_rgb_image(m),
+            depth=rm.from_depth_image(depths[k]),
+            K=rm.from_camera_info(infos[k])[0],
+            cam_to_world=np.array(about[k]["cam_to_world"], dtype=float),
+            joint_names=js.names,
+            joint_positions=js.positions,
+            stamp_ns=stamp,
+            seg=rm.from_label_image(segs[k]) if segs else None,
+            frame_id=frame,
+            depth_encoding=depths[k].encoding,
+        )
+        head = about[k].get("head")
+        views.append(
+            ViewFrame(obs, rm.from_label_image(insts[k]), None if head is None else np.array(head))
+        )
+    return views
 
 
 class _Truncated(EndOfFile):

@@ -426,13 +426,41 @@ class Planner:
         p = np.asarray(position, float)
         a = np.asarray(rotation, float)[:, 0]
         p_contact = p + cfg.press * a
-        for back in (cfg.pregrasp, cfg.pregrasp_near):
-            p_pre = p - back * a
-            q_pre = self.solve(p_pre, a, q_now, q_home, free=True)
-            if q_pre is not None:
-                break
-        if q_pre is None:
+        first_failure = None
+        tried: list[np.ndarray] = []
+        # the pre-grasp nearest the arm now first; then the one nearest each hub (another
+        # branch of the arm: elbow and wrist elsewhere), whose transit through that hub can
+        # clear the table where the first one's cannot
+        for seed in [None, *self.hub_configs()]:
+            q_pre = None
+            for back in (cfg.pregrasp, cfg.pregrasp_near):
+                p_pre = p - back * a
+                if seed is None:
+                    q_pre = self.solve(p_pre, a, q_now, q_home, free=True)
+                else:
+                    q_pre = self.solve(p_pre, a, seed, local=True, free=True)
+                if q_pre is not None:
+                    break
+            if q_pre is None or any(np.abs(q_pre - t).max() < 0.1 for t in tried):
+                continue  # none, or the same branch as one tried already
+            tried.append(q_pre)
+            res = self._plan_from(
+                q_now, q_home, p, a, p_contact, p_pre, q_pre, scene, target, drop, held, t0
+            )
+            if isinstance(res, PickPlan):
+                res.ik_seconds, res.ruckig_seconds = self._ik_s - ik0, self._ruckig_s - rk0
+                return res
+            first_failure = first_failure or res
+        if first_failure is None:
             return PlanFailure("pre-grasp unreachable (no IK solution)", time.perf_counter() - t0)
+        first_failure.seconds = time.perf_counter() - t0
+        return first_failure
+
+    def _plan_from(
+        self, q_now, q_home, p, a, p_contact, p_pre, q_pre, scene, target, drop, held, t0
+    ) -> PickPlan | PlanFailure:
+        """The rest of :meth:`plan_pick` from one pre-grasp solution ``q_pre``."""
+        cfg = self.cfg
         # via points above the pre-grasp keep the transit clear of the table and the pile
         vias = []
         for h in cfg.via_heights:
@@ -533,9 +561,8 @@ class Planner:
                 break
         else:
             return PlanFailure(f"home: {why}", time.perf_counter() - t0)
-        t_ik, t_rk = self._ik_s - ik0, self._ruckig_s - rk0
         key = dict(pre=q_pre, contact=approach[-1], lift=lift[-1], drop=q_drop)
-        return PickPlan(segs, key, time.perf_counter() - t0, t_ik, t_rk)
+        return PickPlan(segs, key, time.perf_counter() - t0)
 
 
 def make_planner(

@@ -39,7 +39,7 @@ from deploy.log.trial_log import (
     read_trials,
 )
 from deploy.ros import messages as rm
-from deploy.types import AttemptRecord, JointTrajectory, RobotObservation, VacuumEvent
+from deploy.types import AttemptRecord, JointTrajectory, RobotObservation, VacuumEvent, ViewFrame
 from sim.errors import SimError
 
 H, W, N, K = 24, 32, 100, 5
@@ -75,7 +75,30 @@ def make_record(i: int, full: bool = True) -> AttemptRecord:
         )
 
     chosen = 1 if full else -1
+    views, details = [], {}
+    if full:  # a second head view (deploy.views), at its own stamp and camera pose
+        cam2 = cam.copy()
+        cam2[:3, 3] += [0.0, 0.06, 0.0]
+        view = RobotObservation(
+            rgb=rng.integers(0, 256, (H, W, 3), dtype=np.uint8),
+            depth=rng.uniform(0.4, 2.0, (H, W)).astype(np.float32),
+            K=obs.K,
+            cam_to_world=cam2,
+            joint_names=obs.joint_names,
+            joint_positions=obs.joint_positions,
+            stamp_ns=stamp + 900_000_000,
+            seg=rng.integers(0, 5, (H, W)).astype(np.int32),
+        )
+        views = [ViewFrame(view, rng.integers(0, 7, (H, W)).astype(np.int32), np.array([0.3, 0.9]))]
+        details = dict(
+            views=[
+                dict(view=0, head=[0.0, 0.9], cam_to_world=cam.tolist()),
+                dict(view=1, head=[0.3, 0.9], cam_to_world=cam2.tolist()),
+            ]
+        )
     return AttemptRecord(
+        views=views,
+        details=details,
         index=i,
         stamp_ns=stamp,
         observation=obs,
@@ -157,6 +180,14 @@ def assert_records_equal(a: AttemptRecord, b: AttemptRecord) -> None:
     for x, y in ((a.planned, b.planned), (a.executed, b.executed)):
         assert_traj_equal(None if x is None else rm.drop_repeated_times(x), y)
     assert a.vacuum == b.vacuum
+    assert a.details == b.details and len(a.views) == len(b.views)
+    for va, vb in zip(a.views, b.views, strict=True):
+        assert np.array_equal(va.instances, vb.instances) and np.array_equal(va.head, vb.head)
+        oa, ob = va.observation, vb.observation
+        assert np.array_equal(oa.rgb, ob.rgb) and np.array_equal(oa.depth, ob.depth)
+        assert np.array_equal(oa.seg, ob.seg) and np.array_equal(oa.K, ob.K)
+        np.testing.assert_array_equal(oa.cam_to_world, ob.cam_to_world)
+        assert oa.stamp_ns == ob.stamp_ns
     assert set(a.tf) == set(b.tf)
     for k in a.tf:
         np.testing.assert_allclose(a.tf[k], b.tf[k], atol=1e-12)
@@ -279,6 +310,33 @@ def golden_records() -> list[AttemptRecord]:
         [seg_traj(q[0], q[1], 0.8, 5), seg_traj(q[1], q[2], 0.6, 4)]
     )
     recs[2].executed.times = np.array([0.0, 0.2, 0.4, 0.6, 0.6, 0.8, 1.0, 1.2, 1.5])  # joined
+    # the failed attempt took a second head view (deploy.views): its own frame, camera pose
+    # and stamp, its instances under the first view's ids
+    o = recs[2].observation
+    cam2 = cam.copy()
+    cam2[:3, :3] = Rotation.from_euler("xyz", [-120, 0, -70], degrees=True).as_matrix()
+    cam2[:3, 3] = [0.1, 0.05, 1.1]
+    px = np.arange(H * W)
+    view = RobotObservation(
+        rgb=(np.arange(H * W * 3) * 5 % 256).astype(np.uint8).reshape(H, W, 3),
+        depth=(0.5 + (px % 89) * 0.01).astype(np.float32).reshape(H, W),
+        K=K_cam,
+        cam_to_world=cam2,
+        joint_names=o.joint_names,
+        joint_positions=o.joint_positions,
+        stamp_ns=o.stamp_ns + 1_500_000_000,
+        seg=(px % 3).astype(np.int32).reshape(H, W),
+        depth_encoding="32FC1",
+    )
+    recs[2].views = [
+        ViewFrame(view, ((px * 5) % 6).astype(np.int32).reshape(H, W), np.array([0.35, 1.0]))
+    ]
+    recs[2].details = dict(
+        views=[
+            dict(view=0, head=[0.0, 0.92], cam_to_world=cam.tolist()),
+            dict(view=1, head=[0.35, 1.0], cam_to_world=cam2.tolist()),
+        ]
+    )
     return recs
 
 

@@ -142,7 +142,7 @@ def test_bad_view_settings_are_refused():
             ViewConfig(**kw)
 
 
-def test_a_run_ends_only_when_no_view_shows_a_target():
+def test_a_run_ends_only_when_no_view_shows_a_target(tmp_path):
     """The first view is blind to the box (its pixels read no return, as behind the arm
     or in a glare); with one view the run is refused (nothing seen), with the fallback
     views the box is found and picked, and the run ends once no view shows it."""
@@ -155,7 +155,9 @@ def test_a_run_ends_only_when_no_view_shows_a_target():
                 obs.depth = np.where(obs.seg == self.box_id, 0, obs.depth).astype(obs.depth.dtype)
             return obs
 
-    from deploy.pick import NoMatchError
+    from deploy.log.replay import replay_log
+    from deploy.log.trial_log import TrialLogger, read_trials
+    from deploy.pick import NoMatchError, RunConfig
 
     for mode in ("single", "fallback"):
         t = _twin(BlindAtFirst)
@@ -165,8 +167,22 @@ def test_a_run_ends_only_when_no_view_shows_a_target():
             with pytest.raises(NoMatchError, match="sees 0 object"):
                 pick_all(t, t.cup, cfg, oracle=t)
         else:
-            res = pick_all(t, t.cup, cfg, oracle=t)
+            log = tmp_path / "views.mcap"
+            run = RunConfig("sim", "test", cfg, SegmenterConfig("geometric"), "bellows_15mm", t.cfg)
+            meta = dict(run=run.to_dict(), sensing=dict(depth_model="carmine"))
+            meta.update(workspace=t.workspace.to_dict(), cup=t.cup.to_dict())
+            with TrialLogger(log, meta) as logger:
+                res = pick_all(t, t.cup, cfg, on_attempt=logger.write, oracle=t)
             assert res.attempts and res.attempts[0].object_id == t.box_id
             assert len(res.attempts[0].details["views"]) == 3
             assert res.cleared and res.successes == 1
+            # every view is in the log, and replay ranks the same from them
+            rec = read_trials(log).attempts[0]
+            assert len(rec.views) == 2
+            for got, want in zip(rec.views, res.attempts[0].views, strict=True):
+                assert np.array_equal(got.instances, want.instances)
+                assert np.allclose(got.observation.cam_to_world, want.observation.cam_to_world)
+                assert np.allclose(got.observation.depth, want.observation.depth, atol=1e-3)
+            row = replay_log(log)["rows"][0]
+            assert row["views"] == 3 and row["same_ranking"], row
         t.close()
