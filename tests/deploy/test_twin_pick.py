@@ -121,7 +121,7 @@ def test_seal_broken_mid_lift_is_detected_and_logged(tmp_path):
 
 def test_a_slipping_seal_sets_the_object_down():
     """The same heavy objects with slip detection (the default): the lift stops once the
-    seal's strain passes 0.8, the object goes back down and is let go where it was, and
+    seal's strain passes 0.95, the object goes back down and is let go where it was, and
     the vacuum is switched off with the seal still on (it never broke)."""
     from deploy.robot.twin import SimFetch, TwinConfig
 
