@@ -3,6 +3,11 @@
 
   .venv/bin/python benchmarks/why_table.py runs/deploy/realistic/geometric/analytic
 
+Each level also gets the wall time per attempt, split by stage (medians): observe, segment,
+views (the further head views, when taken), infer, plan; "thinking" is their sum, what a
+real robot waits for; execute is the twin's physics of the motion (on a robot: the motion
+itself, whose planned duration is "motion (robot time)").
+
 Objects left are counted by reason class (``left`` of ``deploy pick-all --json``: given up
 after failed attempts, unplannable with the planner's first reason, attempt budget, never
 a target); summaries written before that field existed count their left objects as
@@ -14,8 +19,13 @@ from __future__ import annotations
 import argparse
 import json
 import re
+import statistics
 from collections import Counter
 from pathlib import Path
+
+
+#: the thinking stages of an attempt's ``timings`` (wall seconds)
+STAGES = ("observe", "segment", "views", "infer", "plan")
 
 
 def reason_class(text: str) -> str:
@@ -30,6 +40,7 @@ def main() -> None:
     args = ap.parse_args()
     for level_dir in sorted(p for p in args.root.iterdir() if p.is_dir()):
         fails, left = Counter(), Counter()
+        times: dict[str, list[float]] = {}
         scenes = attempts = picked = objects = 0
         for f in sorted(level_dir.glob("scene*.mcap.json")):
             if not Path(str(f)[: -len(".json")] + ".done").is_file():
@@ -40,6 +51,14 @@ def main() -> None:
             picked += r["objects_picked"]
             objects += r["scene"]["objects"] or 0
             fails.update(a["reason"] for a in r["per_attempt"] if not a["success"])
+            for a in r["per_attempt"]:
+                t = a.get("timings", {})
+                split = {k: t.get(k, 0.0) for k in STAGES}
+                split["thinking"] = sum(split.values())
+                split["execute (twin physics)"] = t.get("execute", 0.0)
+                split["motion (robot time)"] = sum(v for k, v in t.items() if k.startswith("seg_"))
+                for k, v in split.items():
+                    times.setdefault(k, []).append(v)
             if "left" in r:
                 left.update(reason_class(v) for v in r["left"].values())
             else:
@@ -56,6 +75,11 @@ def main() -> None:
         print("\n| objects left: reason | count |\n| --- | ---: |")
         for k, v in left.most_common():
             print(f"| {k} | {v} |")
+        if times:
+            print("\n| per attempt | median s | 90th percentile s |\n| --- | ---: | ---: |")
+            for k, v in times.items():
+                q90 = statistics.quantiles(v, n=10)[-1] if len(v) > 1 else v[0]
+                print(f"| {k} | {statistics.median(v):.2f} | {q90:.2f} |")
 
 
 if __name__ == "__main__":
