@@ -23,7 +23,6 @@ import statistics
 from collections import Counter
 from pathlib import Path
 
-
 #: the thinking stages of an attempt's ``timings`` (wall seconds)
 STAGES = ("observe", "segment", "views", "infer", "plan")
 
