@@ -556,7 +556,13 @@ def test_foxglove_layout_shows_the_logs_topics():
     for topic in three_d[0]["topics"]:
         assert topic in TOPIC_TYPES
     images = [c["imageMode"] for p, c in panels.items() if p.startswith("Image!")]
-    assert {m["imageTopic"] for m in images} == {TOPIC_RGB, TOPIC_DEPTH, TOPIC_SEG, TOPIC_INSTANCES}
+    assert {m["imageTopic"] for m in images} == {
+        TOPIC_RGB,
+        TOPIC_DEPTH,
+        TOPIC_SEG,
+        TOPIC_INSTANCES,
+        trial_log.TOPIC_VIEW_RGB,
+    }
     for m in images:
         assert TOPIC_TYPES[m["imageTopic"]] == "sensor_msgs/msg/Image"
         assert TOPIC_TYPES[m["calibrationTopic"]] == "sensor_msgs/msg/CameraInfo"
