@@ -195,7 +195,10 @@ def test_ideal_depth_scores_are_unchanged(box_and_sphere):
     for name, top in want.items():
         pred = predict(obs, get_policy(name), CUP, LayerConfig(per_object=24))
         assert len(pred) == 28
-        np.testing.assert_allclose(pred.scores[:6], top, atol=2e-6, err_msg=name)
+        # 1e-5: the recorded digits move with the libraries' versions (numpy 2.4.6, scipy
+        # 1.17.1, trimesh 5.2.5 on a fresh set-up moved two analytic scores by 9e-6);
+        # the sensor-aware surface changing exact depth moves them by far more
+        np.testing.assert_allclose(pred.scores[:6], top, atol=1e-5, err_msg=name)
 
 
 def test_ideal_scene_view_is_what_its_depth_image_gives(annotated_scene):
