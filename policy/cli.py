@@ -320,6 +320,11 @@ def train_cmd(
         "tested",
         help="Points the loss counts: tested (near a checked candidate) | all (untested = 0).",
     ),
+    labels: str = typer.Option(
+        "nearest",
+        help="Point labels: nearest (the nearest checked candidate's verdict) | within "
+        "(1 within the cup radius of any passing one, the dataset's labels.npz).",
+    ),
     lr: float = typer.Option(1e-3, help="Adam learning rate."),
     val_fraction: float = typer.Option(0.1, help="Share of scenes held out, in [0, 1)."),
     seed: int = typer.Option(0, min=0, help="Seed of weights, split, crops and order."),
@@ -344,6 +349,7 @@ def train_cmd(
             clouds=clouds,
             crops_per_scene=crops_per_scene,
             loss_points=loss_points,
+            labels=labels,
             lr=lr,
             val_fraction=val_fraction,
             seed=seed,

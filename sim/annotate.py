@@ -85,6 +85,35 @@ def labels_near(
     return labels
 
 
+def labels_nearest(
+    points: np.ndarray, seg: np.ndarray, grasps: Grasps, good: np.ndarray, radius: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """(labels float32 (N,), tested bool (N,)): each point (object id ``seg``) takes the
+    verdict (``good``: 1, else 0) of the nearest checked candidate on its object, when one
+    lies within ``radius``; ``tested`` marks those points (the same points as
+    :func:`tested_near`).
+
+    :func:`labels_near` labels a point 1 when *any* passing candidate lies within the cup
+    radius, the dataset's rule for sparse candidates. With candidates every few mm it
+    dilates the passing region by the cup radius: a box's rim, whose own candidates fail,
+    is labelled 1 because one 1 cm inward passed, and a network taught that ranks rims as
+    high as the middle of the top. The nearest verdict keeps the boundary where the
+    physics put it."""
+    labels = np.zeros(len(points), np.float32)
+    tested = np.zeros(len(points), bool)
+    good = np.asarray(good, bool)
+    for oid in np.unique(grasps.object_id):
+        sel = np.nonzero(seg == oid)[0]
+        mine = np.nonzero(grasps.object_id == oid)[0]
+        if len(sel) == 0:
+            continue
+        d, j = cKDTree(grasps.position[mine]).query(points[sel], k=1, distance_upper_bound=radius)
+        hit = np.isfinite(d)
+        tested[sel[hit]] = True
+        labels[sel[hit]] = good[mine[j[hit]]].astype(np.float32)
+    return labels, tested
+
+
 def annotate(
     gen: GeneratedScene, cup: CupSpec, cfg: AnnotateConfig = AnnotateConfig(), seed: int = 0
 ) -> Annotation:

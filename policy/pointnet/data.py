@@ -186,18 +186,46 @@ def _grasps(path: Path):
     return Grasps(g["object_id"], g["position"], g["rotation"]), np.asarray(g["q"]) == 1
 
 
+#: how a point is labelled from the checked candidates of its object (each within the cup
+#: radius): ``nearest``, the verdict of the nearest one (:func:`sim.annotate.labels_nearest`);
+#: ``within``, 1 when any passing one lies within the radius (the dataset's ``labels.npz``,
+#: :func:`sim.annotate.labels_near`), which dilates the passing region by the cup radius
+LABEL_RULES = ("nearest", "within")
+
+
+def _check_rule(rule: str) -> None:
+    if rule not in LABEL_RULES:
+        raise ConfigError(f"--labels {rule!r}: use one of {', '.join(LABEL_RULES)}")
+
+
+def _point_labels(points, seg, path: Path, cup: CupSpec, rule: str):
+    """(labels, tested) of points with object ids ``seg`` from the scene's ``grasps.npz``."""
+    from sim.annotate import labels_near, labels_nearest, tested_near
+
+    try:
+        grasps, good = _grasps(path)
+    except SimError as e:
+        raise TrainDataError(f"{e}") from None
+    if rule == "nearest":
+        return labels_nearest(points, seg, grasps, good, cup.radius)
+    return (
+        labels_near(points, seg, grasps, good, cup.radius),
+        tested_near(points, seg, grasps, cup.radius),
+    )
+
+
 def load_labelled_cloud(
-    path: Path, cup: CupSpec
+    path: Path, cup: CupSpec, rule: str = "nearest"
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Points (N, 3) m, normals (N, 3), labels (N,) and tested (N,) bool of one scene
-    directory, finite points only; :class:`TrainDataError` when the arrays disagree or
+    directory's fused cloud, finite points only, labelled by ``rule`` (:data:`LABEL_RULES`;
+    ``within`` reads ``labels.npz``); :class:`TrainDataError` when the arrays disagree or
     nothing is left."""
-    from sim.annotate import tested_near
+    _check_rule(rule)
 
     try:
         cloud = load_npz(path / "cloud.npz", required=CLOUD_KEYS)
         labels = load_npz(path / "labels.npz", required=("score",))["score"]
-        grasps, _ = _grasps(path)
     except SimError as e:
         raise TrainDataError(f"{e}") from None
     pts = np.asarray(cloud["points"], np.float32)
@@ -216,7 +244,9 @@ def load_labelled_cloud(
     if not ok.any():
         raise TrainDataError(f"{path}: no finite labelled cloud points")
     check_metres(pts[ok], f"{path}/cloud.npz")
-    tested = tested_near(pts, np.asarray(cloud["seg"]), grasps, cup.radius)
+    near, tested = _point_labels(pts, np.asarray(cloud["seg"]), path, cup, rule)
+    if rule == "nearest":
+        lab = near
     return pts[ok], nrm[ok], lab[ok], tested[ok]
 
 
@@ -227,23 +257,20 @@ CLOUDS = ("fused", "single")
 
 
 def load_view_cloud(
-    path: Path, view: int, cup: CupSpec, voxel: float = 0.002
+    path: Path, view: int, cup: CupSpec, voxel: float = 0.002, rule: str = "nearest"
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Points, normals, labels and tested of saved view ``view`` of a scene as a policy
-    sees it: the depth model's depth, normals estimated from it, the renderer's masks; a
-    point is labelled 1 within the cup radius of a candidate that passed every check, on
-    the same object (the dataset's rule, :func:`sim.annotate.point_labels`, applied to the
-    view), and tested within the cup radius of any checked one."""
+    sees it: the depth model's depth, normals estimated from it, the renderer's masks;
+    each point on an object is labelled from the scene's checked candidates on it by
+    ``rule`` (:data:`LABEL_RULES`), and tested within the cup radius of any of them."""
     from policy.observation import observation_from_scene
-    from sim.annotate import labels_near, tested_near
 
+    _check_rule(rule)
     try:
         obs = observation_from_scene(path, view, voxel=voxel)
-        grasps, good = _grasps(path)
     except SimError as e:
         raise TrainDataError(f"{e}") from None
-    lab = labels_near(obs.points, obs.instance, grasps, good, cup.radius)
-    tested = tested_near(obs.points, obs.instance, grasps, cup.radius)
+    lab, tested = _point_labels(obs.points, obs.instance, path, cup, rule)
     return obs.points.astype(np.float32), obs.normals.astype(np.float32), lab, tested
 
 
@@ -284,6 +311,7 @@ class SceneCrops(Dataset):
         clouds: str = "fused",
         *,
         cup: CupSpec,
+        labels: str = "nearest",
     ):
         if not scenes:
             raise TrainDataError("SceneCrops: no scenes")
@@ -295,7 +323,8 @@ class SceneCrops(Dataset):
             raise ConfigError(f"crops per scene must be an integer >= 1, got {crops_per_scene}")
         if clouds not in CLOUDS:
             raise ConfigError(f"--clouds {clouds!r}: use one of {', '.join(CLOUDS)}")
-        self.clouds, self.cup = clouds, cup
+        _check_rule(labels)
+        self.clouds, self.cup, self.labels = clouds, cup, labels
         self.scenes = tuple(scenes)
         self.points = points
         self.seed = seed
@@ -321,9 +350,11 @@ class SceneCrops(Dataset):
             self._cache.move_to_end(key)
             return hit
         if view is None:
-            pts, nrm, lab, tested = load_labelled_cloud(self.scenes[k].path, self.cup)
+            pts, nrm, lab, tested = load_labelled_cloud(self.scenes[k].path, self.cup, self.labels)
         else:
-            pts, nrm, lab, tested = load_view_cloud(self.scenes[k].path, view, self.cup)
+            pts, nrm, lab, tested = load_view_cloud(
+                self.scenes[k].path, view, self.cup, rule=self.labels
+            )
         loaded = _Loaded(pts, nrm, lab, tested, cKDTree(pts))
         self._cache[key] = loaded
         while len(self._cache) > self._cache_size:

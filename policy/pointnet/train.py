@@ -31,7 +31,14 @@ from policy.pointnet.checkpoint import (
     load_checkpoint,
     save_checkpoint,
 )
-from policy.pointnet.data import CLOUDS, SceneCrops, SceneSet, find_scenes, split_by_scene
+from policy.pointnet.data import (
+    CLOUDS,
+    LABEL_RULES,
+    SceneCrops,
+    SceneSet,
+    find_scenes,
+    split_by_scene,
+)
 from policy.pointnet.distributed import DistContext, barrier, context_from_env
 from policy.pointnet.model import CONFIGS, build_model, score_loss, set_bn_momentum
 from sim.errors import ConfigError
@@ -75,6 +82,8 @@ class TrainConfig:
     points: int = 10_000  #: points per crop (paper: 10 000); fewer: faster, less context
     clouds: str = "fused"  #: crops of the fused cloud or of single saved views (data.CLOUDS)
     loss_points: str = "tested"  #: the points the loss counts (:data:`LOSS_POINTS`)
+    #: how points are labelled from the checked candidates (:data:`policy.pointnet.data.LABEL_RULES`)
+    labels: str = "nearest"
     crops_per_scene: int = 1  #: crops drawn from each training scene per epoch
     val_fraction: float = 0.1  #: share of scenes held out whole for validation (0: none)
     seed: int = 0  #: weights, split, crops, augmentation, batch order and dropout
@@ -121,6 +130,8 @@ class TrainConfig:
                 raise ConfigError(f"{name} {v}: must be in (0, 1]")
         if self.clouds not in CLOUDS:
             raise ConfigError(f"--clouds {self.clouds!r}: use one of {', '.join(CLOUDS)}")
+        if self.labels not in LABEL_RULES:
+            raise ConfigError(f"--labels {self.labels!r}: use one of {', '.join(LABEL_RULES)}")
         if self.loss_points not in LOSS_POINTS:
             raise ConfigError(
                 f"--loss-points {self.loss_points!r}: use one of {', '.join(LOSS_POINTS)}"
@@ -254,6 +265,7 @@ def _check_resumable(cfg: TrainConfig, record: dict, path: Path, ids: list[str])
             f"--resume {path}: the checkpoint records no training run; it cannot be resumed"
         )
     new = cfg.to_dict()
+    old = {"labels": "within", **old}  # runs before the label rule was a setting
     diff = [
         f"{k}: {old.get(k)!r} -> {new[k]!r}"
         for k in new
@@ -449,7 +461,7 @@ def train(cfg: TrainConfig, progress: bool = True) -> TrainSummary:
     scenes = find_scenes(cfg.data)
     train_ids, val_ids = split_by_scene(scenes.ids, cfg.val_fraction, cfg.seed)
     by_id = {s.scene_id: s for s in scenes.scenes}
-    clouds = dict(clouds=cfg.clouds, cup=scenes.cup)
+    clouds = dict(clouds=cfg.clouds, cup=scenes.cup, labels=cfg.labels)
     train_ds = SceneCrops(
         [by_id[i] for i in train_ids], cfg.points, cfg.seed, True, cfg.crops_per_scene, **clouds
     )

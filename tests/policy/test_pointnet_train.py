@@ -362,6 +362,8 @@ def test_bad_data_is_refused_clearly(tmp_path):
         cfg_for(unl, tmp_path / "x.pt", config="huge")
     with pytest.raises(ConfigError, match="--loss-points"):
         cfg_for(unl, tmp_path / "x.pt", loss_points="some")
+    with pytest.raises(ConfigError, match="--labels 'any': use one of nearest, within"):
+        cfg_for(unl, tmp_path / "x.pt", labels="any")
 
 
 def test_cli_json_smoke(data_dir, tmp_path):
@@ -495,7 +497,7 @@ def test_single_view_crops_are_the_policy_observation_labelled_by_the_dataset_ru
 
     scenes = find_scenes([annotated_scene])
     cup = scenes.cup
-    pts, nrm, lab, tested = load_view_cloud(annotated_scene, 1, cup)
+    pts, nrm, lab, tested = load_view_cloud(annotated_scene, 1, cup, rule="within")
     obs = observation_from_scene(annotated_scene, 1)
     np.testing.assert_array_equal(pts, obs.points)  # what the policy sees, not the fused cloud
     np.testing.assert_array_equal(nrm, obs.normals)
@@ -513,6 +515,16 @@ def test_single_view_crops_are_the_policy_observation_labelled_by_the_dataset_ru
         d = np.linalg.norm(g["position"][mine] - pts[i], axis=1) if mine.any() else np.inf
         assert tested[i] == (np.min(d) <= cup.radius)
     assert 0 < tested.mean() < 1 and np.all(tested[lab == 1])
+    # the default rule: the verdict of the nearest checked candidate of its own object
+    _, _, near, tested_n = load_view_cloud(annotated_scene, 1, cup)
+    np.testing.assert_array_equal(tested_n, tested)
+    for i in rng.choice(np.nonzero(tested)[0], 300):
+        mine = g["object_id"] == obs.instance[i]
+        d = np.linalg.norm(g["position"][mine] - pts[i], axis=1)
+        assert near[i] == float(good[mine][np.argmin(d)])
+    assert np.all(near <= lab)  # a nearest pass is within the radius too
+    with pytest.raises(ConfigError, match="--labels"):
+        load_view_cloud(annotated_scene, 1, cup, rule="any")
     ds = SceneCrops(list(scenes.scenes), points=500, seed=2, clouds="single", cup=cup)
     item = ds[0]
     assert item["xyz"].shape == (500, 3) and set(np.unique(item["labels"].numpy())) <= {0.0, 1.0}

@@ -61,6 +61,37 @@ def test_point_labels_ball_query_is_per_object():
     assert list(lab) == [1, 1, 0, 0]  # point 3 is close but on another object
 
 
+def test_nearest_verdict_labels_keep_a_failing_rim_at_zero():
+    from sim.annotate import labels_near, labels_nearest, tested_near
+
+    # a 1 mm row of points on one object: candidates pass at x = 0 and fail at the rim,
+    # x = 10 mm; a second object's point at x = 1 mm is labelled by its own candidates only
+    xs = np.arange(0.0, 0.0301, 0.001)
+    pts = np.c_[xs, np.zeros_like(xs), np.zeros_like(xs)]
+    pts = np.vstack([pts, [[0.001, 0.0, 0.0]]])
+    seg = np.r_[np.ones(len(xs), np.int32), [2]]
+    g = Grasps(
+        [1, 1, 2],
+        [[0.0, 0, 0], [0.010, 0, 0], [0.030, 0, 0]],
+        frame_from_approach(np.tile([0.0, 0, -1], (3, 1))),
+    )
+    good = np.array([True, False, True])
+    lab, tested = labels_nearest(pts, seg, g, good, 0.015)
+    within = labels_near(pts, seg, g, good, 0.015)
+    x = pts[:, 0]
+    row = seg == 1
+    # nearest: 1 up to the midpoint (5 mm) between the two candidates, 0 beyond it
+    off_tie = row & (np.abs(x - 0.005) > 1e-4)
+    np.testing.assert_array_equal(lab[off_tie], (x[off_tie] < 0.005).astype(np.float32))
+    # within: the failing rim point at 10 mm is still 1 (its pass is 10 mm away)
+    assert within[row][10] == 1.0 and lab[row][10] == 0.0
+    # tested is the same set of points as tested_near: within 15 mm of x = 0 or x = 10 mm
+    np.testing.assert_array_equal(tested, tested_near(pts, seg, g, 0.015))
+    assert tested[row][24] and not tested[row][26]
+    # the other object's point is 28 mm from its own candidate: untested, not 1
+    assert not tested[-1] and lab[-1] == 0.0
+
+
 def test_dataset_resumes_and_stats(tmp_path):
     cfg = DatasetConfig(scenes=2, **TINY)
     res = generate_dataset(cfg, tmp_path, workers=1, progress=False)
