@@ -325,6 +325,10 @@ def train_cmd(
         help="Point labels: nearest (the nearest checked candidate's verdict) | within "
         "(1 within the cup radius of any passing one, the dataset's labels.npz).",
     ),
+    crop_centres: str = typer.Option(
+        "tested",
+        help="Crops centred on: tested (a labelled object point) | any (any point).",
+    ),
     lr: float = typer.Option(1e-3, help="Adam learning rate."),
     val_fraction: float = typer.Option(0.1, help="Share of scenes held out, in [0, 1)."),
     seed: int = typer.Option(0, min=0, help="Seed of weights, split, crops and order."),
@@ -350,6 +354,7 @@ def train_cmd(
             crops_per_scene=crops_per_scene,
             loss_points=loss_points,
             labels=labels,
+            crop_centres=crop_centres,
             lr=lr,
             val_fraction=val_fraction,
             seed=seed,

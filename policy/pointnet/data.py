@@ -177,6 +177,7 @@ class _Loaded:
     labels: np.ndarray  #: float32 (N,)
     tested: np.ndarray  #: bool (N,): a candidate was checked within the cup radius
     tree: cKDTree
+    tested_index: np.ndarray  #: int64: the indices of the tested points
 
 
 def _grasps(path: Path):
@@ -191,6 +192,14 @@ def _grasps(path: Path):
 #: ``within``, 1 when any passing one lies within the radius (the dataset's ``labels.npz``,
 #: :func:`sim.annotate.labels_near`), which dilates the passing region by the cup radius
 LABEL_RULES = ("nearest", "within")
+
+
+#: where a training crop is centred: ``tested``, on a point a label was measured for (an
+#: object's surface) when the cloud has one; ``any``, on any point. Inference reads each
+#: point from the crop it lies most inward in (:mod:`policy.pointnet.infer`), so an
+#: object's points are scored by crops centred on or near them; on ``any`` most training
+#: crops are centred on the table (75-85 % of a view) and see the objects at their rims
+CROP_CENTRES = ("tested", "any")
 
 
 def _check_rule(rule: str) -> None:
@@ -294,10 +303,11 @@ class SceneCrops(Dataset):
 
     Item ``i`` is crop ``i % crops_per_scene`` of scene ``i // crops_per_scene``, drawn from
     ``default_rng([seed, epoch, i])`` (:meth:`set_epoch`), cut from the fused cloud or, with
-    ``clouds="single"``, from one saved view of the scene drawn per epoch (:data:`CLOUDS`); ``augment=False`` (validation)
-    keeps the crop's centre random but leaves the points unrotated and unscaled. A cloud of
-    fewer than K points gives all of them, repeated up to K. Scenes are read on first use
-    and the most recent ``cache_scenes`` kept in memory.
+    ``clouds="single"``, from one saved view of the scene drawn per epoch (:data:`CLOUDS`),
+    centred on a random point of ``centres`` (:data:`CROP_CENTRES`); ``augment=False``
+    (validation) keeps the crop's centre random but leaves the points unrotated and
+    unscaled. A cloud of fewer than K points gives all of them, repeated up to K. Scenes
+    are read on first use and the most recent ``cache_scenes`` kept in memory.
     """
 
     def __init__(
@@ -312,6 +322,7 @@ class SceneCrops(Dataset):
         *,
         cup: CupSpec,
         labels: str = "nearest",
+        centres: str = "tested",
     ):
         if not scenes:
             raise TrainDataError("SceneCrops: no scenes")
@@ -324,7 +335,9 @@ class SceneCrops(Dataset):
         if clouds not in CLOUDS:
             raise ConfigError(f"--clouds {clouds!r}: use one of {', '.join(CLOUDS)}")
         _check_rule(labels)
-        self.clouds, self.cup, self.labels = clouds, cup, labels
+        if centres not in CROP_CENTRES:
+            raise ConfigError(f"--crop-centres {centres!r}: use one of {', '.join(CROP_CENTRES)}")
+        self.clouds, self.cup, self.labels, self.centres = clouds, cup, labels, centres
         self.scenes = tuple(scenes)
         self.points = points
         self.seed = seed
@@ -355,7 +368,7 @@ class SceneCrops(Dataset):
             pts, nrm, lab, tested = load_view_cloud(
                 self.scenes[k].path, view, self.cup, rule=self.labels
             )
-        loaded = _Loaded(pts, nrm, lab, tested, cKDTree(pts))
+        loaded = _Loaded(pts, nrm, lab, tested, cKDTree(pts), np.flatnonzero(tested))
         self._cache[key] = loaded
         while len(self._cache) > self._cache_size:
             self._cache.popitem(last=False)
@@ -374,7 +387,8 @@ class SceneCrops(Dataset):
             view = int(np.random.default_rng([self.seed, self.epoch, k, 7]).integers(n_views))
         sc = self._scene(k, view)
         n = len(sc.points)
-        centre = sc.points[rng.integers(n)]
+        pool = sc.tested_index if self.centres == "tested" and len(sc.tested_index) else None
+        centre = sc.points[rng.integers(n) if pool is None else pool[rng.integers(len(pool))]]
         if n <= self.points:
             idx = np.arange(n)
         else:

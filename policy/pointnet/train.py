@@ -33,6 +33,7 @@ from policy.pointnet.checkpoint import (
 )
 from policy.pointnet.data import (
     CLOUDS,
+    CROP_CENTRES,
     LABEL_RULES,
     SceneCrops,
     SceneSet,
@@ -84,6 +85,8 @@ class TrainConfig:
     loss_points: str = "tested"  #: the points the loss counts (:data:`LOSS_POINTS`)
     #: how points are labelled from the checked candidates (:data:`policy.pointnet.data.LABEL_RULES`)
     labels: str = "nearest"
+    #: what training and validation crops are centred on (:data:`policy.pointnet.data.CROP_CENTRES`)
+    crop_centres: str = "tested"
     crops_per_scene: int = 1  #: crops drawn from each training scene per epoch
     val_fraction: float = 0.1  #: share of scenes held out whole for validation (0: none)
     seed: int = 0  #: weights, split, crops, augmentation, batch order and dropout
@@ -132,6 +135,10 @@ class TrainConfig:
             raise ConfigError(f"--clouds {self.clouds!r}: use one of {', '.join(CLOUDS)}")
         if self.labels not in LABEL_RULES:
             raise ConfigError(f"--labels {self.labels!r}: use one of {', '.join(LABEL_RULES)}")
+        if self.crop_centres not in CROP_CENTRES:
+            raise ConfigError(
+                f"--crop-centres {self.crop_centres!r}: use one of {', '.join(CROP_CENTRES)}"
+            )
         if self.loss_points not in LOSS_POINTS:
             raise ConfigError(
                 f"--loss-points {self.loss_points!r}: use one of {', '.join(LOSS_POINTS)}"
@@ -265,7 +272,8 @@ def _check_resumable(cfg: TrainConfig, record: dict, path: Path, ids: list[str])
             f"--resume {path}: the checkpoint records no training run; it cannot be resumed"
         )
     new = cfg.to_dict()
-    old = {"labels": "within", **old}  # runs before the label rule was a setting
+    # runs from before the label rule and the crop centres were settings
+    old = {"labels": "within", "crop_centres": "any", **old}
     diff = [
         f"{k}: {old.get(k)!r} -> {new[k]!r}"
         for k in new
@@ -461,7 +469,7 @@ def train(cfg: TrainConfig, progress: bool = True) -> TrainSummary:
     scenes = find_scenes(cfg.data)
     train_ids, val_ids = split_by_scene(scenes.ids, cfg.val_fraction, cfg.seed)
     by_id = {s.scene_id: s for s in scenes.scenes}
-    clouds = dict(clouds=cfg.clouds, cup=scenes.cup, labels=cfg.labels)
+    clouds = dict(clouds=cfg.clouds, cup=scenes.cup, labels=cfg.labels, centres=cfg.crop_centres)
     train_ds = SceneCrops(
         [by_id[i] for i in train_ids], cfg.points, cfg.seed, True, cfg.crops_per_scene, **clouds
     )

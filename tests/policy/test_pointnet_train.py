@@ -364,6 +364,8 @@ def test_bad_data_is_refused_clearly(tmp_path):
         cfg_for(unl, tmp_path / "x.pt", loss_points="some")
     with pytest.raises(ConfigError, match="--labels 'any': use one of nearest, within"):
         cfg_for(unl, tmp_path / "x.pt", labels="any")
+    with pytest.raises(ConfigError, match="--crop-centres"):
+        cfg_for(unl, tmp_path / "x.pt", crop_centres="box")
 
 
 def test_cli_json_smoke(data_dir, tmp_path):
@@ -483,6 +485,25 @@ def test_policy_train_runs_under_torchrun(data_dir, tmp_path):
     assert len(rows) == 1  # rank 0 alone writes
     odd = _torchrun(tmp_path, exe, *args[:4], tmp_path / "odd.pt", *args[5:], "--batch", "3")
     assert odd.returncode != 0 and "multiple of 2" in odd.stdout + odd.stderr
+
+
+def test_crops_are_centred_on_tested_points_unless_asked_otherwise(data_dir):
+    scenes = find_scenes([data_dir])
+    on_tested = SceneCrops(scenes.scenes, points=200, seed=4, augment=False, cup=scenes.cup)
+    anywhere = SceneCrops(
+        scenes.scenes, points=200, seed=4, augment=False, cup=scenes.cup, centres="any"
+    )
+    # the nearest point to a crop's centre is the centre itself: tested (a box) for every
+    # crop of the default; the ground (untested, most of each scene) centres some of "any"
+    first = {"tested": [], "any": []}
+    for epoch in range(8):
+        for name, ds in (("tested", on_tested), ("any", anywhere)):
+            ds.set_epoch(epoch)
+            first[name] += [bool(ds[i]["tested"][0]) for i in range(len(ds))]
+    assert all(first["tested"])
+    assert not all(first["any"]) and any(first["any"])
+    with pytest.raises(ConfigError, match="--crop-centres"):
+        SceneCrops(scenes.scenes, points=200, cup=scenes.cup, centres="objects")
 
 
 # ---------------------------------------------------------------- single-view crops
