@@ -9,6 +9,8 @@
 #   twin: $CALIBRATION_FILE) | exact-camera (Carmine depth, exact calibration). SEGMENTER: geometric (default: masks from RGB-D alone)
 #   | sim (the renderer's masks). Defaults 10 10 10 "analytic dexnet" realistic geometric.
 # VIEWS (environment): the head views per attempt, `--views` (default fallback).
+# FIRST (environment): the first scene index (default 0), so that two processes can share
+# a level: FIRST=5 runs scenes 5 .. N-1 of it.
 # Scene seeds are 1000, 1001, ...; logs go to ${DEPLOY_RUNS:-runs/deploy}/SENSING/SEGMENTER/POLICY/.
 # A finished run leaves NAME.mcap.done: rerunning skips it, so the script resumes, and a
 # larger count only adds scenes. An interrupted scene is run again from the start.
@@ -35,7 +37,7 @@ OUT=${DEPLOY_RUNS:-runs/deploy}/$SENSING/$SEG
 run() {  # policy preset scenes
   local p=$1 preset=$2 k=$3
   mkdir -p "$OUT/$p/$preset"
-  for s in $(seq 0 $((k - 1))); do
+  for s in $(seq "${FIRST:-0}" $((k - 1))); do
     f="$OUT/$p/$preset/scene$(printf %03d "$s").mcap"
     [ -s "$f.done" ] && continue
     t0=$(date +%s)
