@@ -9,6 +9,7 @@
 #   twin: $CALIBRATION_FILE) | exact-camera (Carmine depth, exact calibration). SEGMENTER: geometric (default: masks from RGB-D alone)
 #   | sim (the renderer's masks). Defaults 10 10 10 "analytic dexnet" realistic geometric.
 # VIEWS (environment): the head views per attempt, `--views` (default fallback).
+# PICK_ARGS (environment): more pick-all options, e.g. "--slip-strain 0".
 # FIRST (environment): the first scene index (default 0), so that two processes can share
 # a level: FIRST=5 runs scenes 5 .. N-1 of it.
 # Scene seeds are 1000, 1001, ...; logs go to ${DEPLOY_RUNS:-runs/deploy}/SENSING/SEGMENTER/POLICY/.
@@ -42,7 +43,7 @@ run() {  # policy preset scenes
     [ -s "$f.done" ] && continue
     t0=$(date +%s)
     if .venv/bin/deploy pick-all --robot sim --policy "$p" --scene $((1000 + s)) --preset "$preset" \
-        --segmenter "$SEG" --views "$VIEWS" "${FLAGS[@]}" --log "$f" --overwrite --json > "$f.json"; then
+        --segmenter "$SEG" --views "$VIEWS" "${FLAGS[@]}" ${PICK_ARGS:-} --log "$f" --overwrite --json > "$f.json"; then
       echo "$(( $(date +%s) - t0 ))" > "$f.done"
       echo "$SENSING $p $preset scene $s: $(python3 -c "import json; r=json.load(open('$f.json')); print(r['successes'], '/', r['attempts'], 'picked', r['objects_picked'], '/', r['scene']['objects'], round(r['seconds']), 's')")"
     else

@@ -223,6 +223,7 @@ def run_picks(
     calibration: str | None = None,
     checkpoint: str | None = None,
     views: str = "fallback",
+    slip_strain: float = 0.95,
 ) -> dict:
     """The body of ``pick-all`` / ``pick``: returns the run summary.
 
@@ -250,6 +251,11 @@ def run_picks(
             raise ConfigError(f"--preset {preset!r}: choose one of {', '.join(TWIN_PRESETS)}")
         num_objects, level = TWIN_PRESETS[preset]
     check_depth_model(depth_model)
+    if not 0 <= slip_strain <= 1:
+        raise ConfigError(
+            f"--slip-strain {slip_strain}: a share of the strain that breaks the seal, in "
+            "(0, 1], or 0 to never set an object down"
+        )
     view_cfg = ViewConfig(mode=views)  # a bad --views is refused before anything is built
     seg_cfg = SegmenterConfig(segmenter or default_segmenter_name(weights), weights=weights)
     robot_kind, robot_choice = choose_robot(robot_kind, ros_config)
@@ -325,6 +331,7 @@ def run_picks(
         search=search,
         give_up_after=None if give_up_after == 0 else give_up_after,  # 0: never give up
         views=view_cfg,
+        slip_strain=None if slip_strain == 0 else slip_strain,  # 0: never set down
     )
     run = RunConfig(
         robot=robot_kind,
@@ -475,6 +482,10 @@ _CALIBRATION_HELP = (
     "any; none on the twin) | none | a calibration YAML (its intrinsics and extrinsics "
     "replace the believed camera)."
 )
+_SLIP_HELP = (
+    "Set the object down where it was when the seal's strain passes this share of what "
+    "breaks it during the lift (0: never; robots without a strain reading never do)."
+)
 _OVERWRITE_HELP = "Replace an existing --log / --video; the old log is kept until the run ends."
 
 
@@ -531,6 +542,7 @@ def _pick_cli(name: str, search: bool, prompt_option, doc: str) -> None:
         calibration_error: bool = typer.Option(True, help=_CALIB_HELP),
         calibration: str = typer.Option(None, help=_CALIBRATION_HELP),
         views: str = typer.Option("fallback", help=_VIEWS_HELP),
+        slip_strain: float = typer.Option(0.95, min=0.0, max=1.0, help=_SLIP_HELP),
         as_json: bool = typer.Option(False, "--json", help="Print one JSON object on stdout."),
         verbose: bool = typer.Option(False, "--verbose", "-v"),
     ) -> None:
@@ -560,6 +572,7 @@ def _pick_cli(name: str, search: bool, prompt_option, doc: str) -> None:
             calibration_error=calibration_error,
             calibration=calibration,
             views=views,
+            slip_strain=slip_strain,
         )
 
     command.__doc__ = doc

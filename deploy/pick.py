@@ -707,6 +707,7 @@ def attempt(
         level="" if oracle is None else oracle.level,
         scene="" if oracle is None else oracle.scene,
         timings=timings,
+        details=dict(base.pop("details", {}), lift=dict(peak_strain=outcome.peak_strain)),
         **base,
     )
 
@@ -874,6 +875,9 @@ class PickOutcome:
     executed: list[JointTrajectory]  #: what each executed segment measured
     success: bool
     reason: str  #: "ok" or why not
+    #: the highest seal strain read during the lift (None: not sealed, or a robot without
+    #: a strain reading); logged in the attempt's details["lift"]
+    peak_strain: float | None = None
 
 
 def execute_pick(
@@ -899,9 +903,14 @@ def execute_pick(
         executed.append(ex.executed)
         return ex
 
-    def slipping() -> bool:
+    peak = [None]
+
+    def watch() -> bool:
+        """Keep the lift's peak strain; with ``slip_strain``, stop the lift past it."""
         s = robot.seal_strain()
-        return s is not None and s > slip_strain
+        if s is not None:
+            peak[0] = s if peak[0] is None else max(peak[0], s)
+        return s is not None and slip_strain is not None and s > slip_strain
 
     ex = run("transit")
     if not ex.completed:
@@ -918,7 +927,7 @@ def execute_pick(
         robot.wait(0.3)  # let the vacuum build up on the surface
     sealed = robot.vacuum_sealed()
     start_z = None if oracle is None else oracle.object_z(object_id)
-    lift = run("lift", slipping if sealed and slip_strain is not None else None)
+    lift = run("lift", watch if sealed else None)
     if sealed and not lift.completed and lift.reason.startswith("stopped by the monitor"):
         # back down the way it came, to where the seal formed, and let go there
         down = planner.segment(robot.joint_positions(), segments["lift"].positions[0])
@@ -944,7 +953,7 @@ def execute_pick(
     robot.set_vacuum(False)
     back = planner.segment(robot.joint_positions(), np.array(robot.workspace.home))
     executed.append(robot.execute(back).executed)
-    return PickOutcome(executed, success, reason)
+    return PickOutcome(executed, success, reason, peak[0])
 
 
 def _not_moved(reason: str, timings: dict, base: dict) -> AttemptRecord:
