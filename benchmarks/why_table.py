@@ -11,7 +11,11 @@ itself, whose planned duration is "motion (robot time)").
 Objects left are counted by reason class (``left`` of ``deploy pick-all --json``: given up
 after failed attempts, unplannable with the planner's first reason, attempt budget, never
 a target); summaries written before that field existed count their left objects as
-"not recorded".
+"not recorded". Where the summaries have them (twin runs since 2026-12-22): for the
+objects left, how many could be sealed as they lay on their exact mesh
+(``left_sealable``, :func:`sim.annotate.sealable_spots`) and how many the last frame
+showed; for the failed attempts, the medians of the held object's true mass, its weight
+moment about the contact (mass x g x lever) and the lift's peak seal strain.
 """
 
 from __future__ import annotations
@@ -38,7 +42,8 @@ def main() -> None:
     ap.add_argument("root", type=Path, help="a policy's folder: <root>/<level>/scene*.json")
     args = ap.parse_args()
     for level_dir in sorted(p for p in args.root.iterdir() if p.is_dir()):
-        fails, left = Counter(), Counter()
+        fails, left, sealable, seen = Counter(), Counter(), Counter(), Counter()
+        physics: dict[str, list[tuple[float, float, float]]] = {}
         times: dict[str, list[float]] = {}
         scenes = attempts = picked = objects = 0
         for f in sorted(level_dir.glob("scene*.mcap.json")):
@@ -51,6 +56,17 @@ def main() -> None:
             objects += r["scene"]["objects"] or 0
             fails.update(a["reason"] for a in r["per_attempt"] if not a["success"])
             for a in r["per_attempt"]:
+                truth, lift = a.get("truth") or {}, a.get("lift") or {}
+                if truth:
+                    key = "ok" if a["success"] else a["reason"]
+                    peak = lift.get("peak_strain")
+                    physics.setdefault(key, []).append(
+                        (
+                            truth["mass"],
+                            truth["mass"] * 9.81 * truth["lever"],
+                            float("nan") if peak is None else peak,
+                        )
+                    )
                 t = a.get("timings", {})
                 split = {k: t.get(k, 0.0) for k in STAGES}
                 split["thinking"] = sum(split.values())
@@ -60,6 +76,12 @@ def main() -> None:
                     times.setdefault(k, []).append(v)
             if "left" in r:
                 left.update(reason_class(v) for v in r["left"].values())
+                shown = set(r.get("left_seen", []))
+                for o, v in r["left"].items():
+                    if r.get("left_sealable", {}).get(o, 0) > 0:
+                        sealable[reason_class(v)] += 1
+                    if int(o) in shown:
+                        seen[reason_class(v)] += 1
             else:
                 left["not recorded"] += len(r["remaining"])
         if not scenes:
@@ -71,9 +93,27 @@ def main() -> None:
         print("\n| failed attempts: reason | count |\n| --- | ---: |")
         for k, v in fails.most_common():
             print(f"| {k} | {v} |")
-        print("\n| objects left: reason | count |\n| --- | ---: |")
+        if physics:
+            print(
+                "\n| attempts (twin truth) | count | median mass kg | median weight moment "
+                "N m | median peak strain |\n| --- | ---: | ---: | ---: | ---: |"
+            )
+            for k, rows in sorted(physics.items(), key=lambda kv: -len(kv[1])):
+                m, mo, pk = (statistics.median(x) for x in zip(*rows, strict=True))
+                print(f"| {k} | {len(rows)} | {m:.2f} | {mo:.3f} | {pk:.2f} |")
+        with_oracle = sum(sealable.values()) + sum(seen.values()) > 0
+        head = " sealable as it lies | in the last frame |" if with_oracle else ""
+        print(
+            f"\n| objects left: reason | count |{head}\n| --- | ---: |"
+            + (" ---: | ---: |" if with_oracle else "")
+        )
         for k, v in left.most_common():
-            print(f"| {k} | {v} |")
+            extra = f" {sealable[k]} | {seen[k]} |" if with_oracle else ""
+            print(f"| {k} | {v} |{extra}")
+        if with_oracle:
+            print(
+                f"| all | {sum(left.values())} | {sum(sealable.values())} | {sum(seen.values())} |"
+            )
         if times:
             print("\n| per attempt | median s | 90th percentile s |\n| --- | ---: | ---: |")
             for k, v in times.items():

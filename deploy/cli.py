@@ -421,6 +421,8 @@ def run_picks(
         remaining=res.remaining,
         given_up=res.given_up,
         left={str(k): v for k, v in res.left.items()},
+        left_sealable={str(k): v for k, v in res.left_sealable.items()},
+        left_seen=res.left_seen,
         stopped=res.stopped,
         prompt=prompt,
         search=search,
@@ -437,6 +439,8 @@ def run_picks(
                 success=a.success,
                 reason=a.reason,
                 timings=a.timings,
+                lift=a.details.get("lift"),
+                truth=a.details.get("truth"),
             )
             for a in res.attempts
         ],

@@ -154,6 +154,11 @@ class RunResult:
     #: of it could be planned (the first planner reason), or never a target (hidden under
     #: others, or not segmented as an object)
     left: dict[int, str] = field(default_factory=dict)
+    #: twin: each object left -> how many spots of its exact surface a cup could seal and
+    #: reach as it lies (:func:`sim.annotate.sealable_spots`; 0: none, whatever the camera
+    #: saw), and the objects left that the last frame showed
+    left_sealable: dict[int, int] = field(default_factory=dict)
+    left_seen: list[int] = field(default_factory=list)
 
     @property
     def successes(self) -> int:
@@ -307,10 +312,19 @@ def pick_all(
     else:
         stopped_reason = f"attempt budget of {max_attempts} used up"
     remaining: list[int] = []
+    sealable: dict[int, int] = {}
+    seen: list[int] = []
     if oracle is not None:
+        from sim.annotate import sealable_spots
+
         targets = _true_targets(oracle, cfg.prompt)
         remaining = [o for o in oracle.on_table() if o in targets]
         cleared = not remaining
+        if remaining:
+            sealable = sealable_spots(oracle.geometry(), cup, remaining)
+            truth = oracle.truth_masks()
+            shown = set() if truth is None else set(np.unique(truth[truth > 0]).tolist())
+            seen = [o for o in remaining if o in shown]
     if cleared and stopped_reason.startswith("attempt budget"):
         stopped_reason = ""  # the last attempt cleared the table
     return RunResult(
@@ -321,6 +335,8 @@ def pick_all(
         stopped_reason,
         sorted(given_up),
         left_reasons(remaining, attempts, given_up, unplannable, stopped_reason),
+        sealable,
+        seen,
     )
 
 
@@ -683,8 +699,12 @@ def attempt(
         lk = looks[int(found.view[chosen])]
         truth = lk.obs.seg if lk.obs.seg is not None else oracle.truth_masks()
         oid = credited_object(truth, lk.labels, iid)
+    truth = {}
     if oracle is not None:
         oracle.mark_grasp(grasps.position[chosen], grasps.rotation[chosen][:, 0])
+        w = oracle.weight_at(oid, grasps.position[chosen])
+        if w is not None:  # twin-only: what the seal really carries, for analysis
+            truth = dict(mass=w[0], lever=w[1])
     t_start = robot.now()
     t = time.perf_counter()
     outcome = execute_pick(
@@ -707,7 +727,11 @@ def attempt(
         level="" if oracle is None else oracle.level,
         scene="" if oracle is None else oracle.scene,
         timings=timings,
-        details=dict(base.pop("details", {}), lift=dict(peak_strain=outcome.peak_strain)),
+        details=dict(
+            base.pop("details", {}),
+            lift=dict(peak_strain=outcome.peak_strain),
+            **(dict(truth=truth) if truth else {}),
+        ),
         **base,
     )
 

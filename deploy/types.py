@@ -16,6 +16,7 @@ import numpy as np
 if TYPE_CHECKING:
     from deploy.robot.description import RobotDescription
     from deploy.robot.workspace import Workspace
+    from sim.suction.geometry import SceneGeometry
 
 
 @dataclass
@@ -205,6 +206,15 @@ class TwinOracle(Protocol):
 
     def mark_grasp(self, position: np.ndarray, approach: np.ndarray) -> None:
         """Show the chosen grasp (the twin's video)."""
+        ...
+
+    def weight_at(self, oid: int, contact: np.ndarray) -> tuple[float, float] | None:
+        """Object ``oid``'s true mass (kg) and the horizontal distance (m) from
+        ``contact`` to its centre of mass: the weight moment the seal will carry."""
+        ...
+
+    def geometry(self) -> SceneGeometry:
+        """The exact meshes of the objects at their current poses."""
         ...
 
 

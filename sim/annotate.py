@@ -8,8 +8,10 @@ import time
 from dataclasses import dataclass, field
 
 import numpy as np
+import trimesh
 from scipy.spatial import cKDTree
 
+from sim.cloud import Cloud
 from sim.grasp import Grasps
 from sim.scene_dir import GeneratedScene
 from sim.suction import seal
@@ -168,3 +170,50 @@ def annotate(
         trials=int(run_dyn.sum()),
     )
     return Annotation(grasps, arrays, labels, timings)
+
+
+def sealable_spots(
+    geom: SceneGeometry,
+    cup: CupSpec,
+    object_ids,
+    max_tilt_deg: float = 60.0,
+    samples: int = 4000,
+    seed: int = 0,
+) -> dict[int, int]:
+    """Per object of ``object_ids``: how many spots of its exact surface (``geom``, the
+    scene's true meshes at their poses) a cup approaching within ``max_tilt_deg`` of
+    straight down could seal and reach without collision, as the object lies: candidates
+    every half cup radius on ``samples`` surface samples whose outward normal is that
+    close to up, the Sim-Suction seal (rays onto another object or off this one fail) and
+    Q_collision. 0: nothing of it can be sealed where it lies (too narrow, too curved,
+    covered), whatever a camera sees; the lift is not run, so this is a static bound.
+    The twin's oracle uses it for why a run left an object."""
+    rng = np.random.default_rng(seed)
+    cos_tilt = np.cos(np.radians(max_tilt_deg))
+    pts, nrm, seg = [], [], []
+    for oid in object_ids:
+        mesh = geom.meshes[int(oid)]
+        p, face = trimesh.sample.sample_surface(mesh, samples, seed=int(rng.integers(1 << 31)))
+        n = np.asarray(mesh.face_normals)[face]
+        up = n[:, 2] >= cos_tilt
+        pts.append(p[up])
+        nrm.append(n[up])
+        seg.append(np.full(int(up.sum()), int(oid)))
+    out = {int(o): 0 for o in object_ids}
+    if not pts or not sum(len(p) for p in pts):
+        return out
+    p, n, s = (np.concatenate(a) for a in (pts, nrm, seg))
+    cloud = Cloud(
+        p.astype(np.float32),
+        n.astype(np.float32),
+        s.astype(np.int32),
+        np.zeros((len(p), 3), np.uint8),
+        np.zeros(len(p), np.int16),
+    )
+    grasps = sample_candidates(cloud, cup.radius, per_object=samples, seed=seed)
+    if len(grasps) == 0:
+        return out
+    ok = collision_check(geom, grasps, cup).ok & seal.simsuction_seal(geom, grasps, cup).ok
+    for oid in out:
+        out[oid] = int(ok[grasps.object_id == oid].sum())
+    return out

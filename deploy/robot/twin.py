@@ -726,6 +726,15 @@ class SimFetch:
     def mark_grasp(self, position: np.ndarray, approach: np.ndarray) -> None:
         self.video_marker = (np.asarray(position), np.asarray(approach))
 
+    def weight_at(self, oid: int, contact: np.ndarray) -> tuple[float, float] | None:
+        o = self.objects.get(oid)
+        if o is None:
+            return None
+        body = o.entity.find_component_by_type(sapien.physx.PhysxRigidDynamicComponent)
+        com = (o.entity.pose * body.cmass_local_pose).p
+        lever = float(np.linalg.norm(np.asarray(contact, float)[:2] - np.asarray(com)[:2]))
+        return float(body.get_mass()), lever
+
     def on_table(self) -> list[int]:
         """Objects still in the workspace (on the table or in the bin)."""
         h = self.cfg.table_half

@@ -113,6 +113,14 @@ def test_seal_broken_mid_lift_is_detected_and_logged(tmp_path):
     ]
     assert sealed_then_broke, [a.reason for a in res.attempts]
     a = sealed_then_broke[0]
+    # what the seal carried (the twin's truth) and how far it strained, in the record
+    assert a.details["truth"]["mass"] == pytest.approx(6.0)
+    assert 0 <= a.details["truth"]["lever"] < 0.1
+    assert a.details["lift"]["peak_strain"] > 0.95
+    # every object left is checked on its exact mesh: level-1 solids lying free seal
+    assert set(res.left_sealable) == set(res.remaining)
+    assert all(n > 0 for n in res.left_sealable.values()), res.left_sealable
+    assert set(res.left_seen) <= set(res.remaining)
     flags = [e.sealed for e in a.vacuum]
     assert True in flags and flags.index(True) < len(flags) - 1 and not flags[-1]
     back = read_trials(log_path)

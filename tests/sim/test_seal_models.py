@@ -124,3 +124,27 @@ def test_collision_reasons_tell_ground_from_neighbour():
     up = top_grasp(0, 0, 0.03)
     r = cc.collision_check(SceneGeometry({1: low}), up, CUP)
     assert r.ok[0] and r.reason[0] == cc.OK
+
+
+def test_sealable_spots_tell_a_free_top_from_a_rod_and_a_covered_box():
+    """The twin oracle's static bound for why an object was left: a free box top seals,
+    a rod narrower than the cup does not (whatever side is up), nor a box whose top is
+    covered by a plate lying on it."""
+    from sim.annotate import sealable_spots
+
+    cup = load_cup("bellows_15mm")
+    rod = trimesh.creation.cylinder(radius=0.006, height=0.12)
+    rod.apply_transform(trimesh.transformations.rotation_matrix(np.pi / 2, [0, 1, 0]))
+    rod.apply_translation([0.2, 0, 0.006])
+    geom = SceneGeometry(
+        {
+            1: box([0.08, 0.08, 0.05], [0, 0, 0.025]),
+            2: rod,
+            3: box([0.06, 0.06, 0.04], [-0.2, 0, 0.02]),
+            4: box([0.1, 0.1, 0.004], [-0.2, 0, 0.042]),  # a plate over box 3
+        }
+    )
+    n = sealable_spots(geom, cup, [1, 2, 3])
+    assert n[1] >= 4, n  # the top's middle, every half cup radius
+    assert n[2] == 0 and n[3] == 0, n
+    assert sealable_spots(geom, cup, [4])[4] > 0  # the plate itself is a fine top
