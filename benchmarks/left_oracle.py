@@ -119,7 +119,9 @@ def main() -> None:
     a = ap.parse_args()
     rows = [r for p in a.logs for r in check_log(p, a.tilt)]
     if a.per_object:
-        print("| scene | object | seen | candidates | seal ok | seal + collision ok | most common seal verdict |")
+        print(
+            "| scene | object | seen | candidates | seal ok | seal + collision ok | most common seal verdict |"
+        )
         print("|---|---|---|---:|---:|---:|---|")
         for r in rows:
             print(

@@ -34,7 +34,9 @@ STAGES = ("observe", "segment", "views", "infer", "plan")
 def reason_class(text: str) -> str:
     """A left or failure reason without its numbers and object-specific detail."""
     text = re.sub(r"\d+", "N", text)
-    return text.split(" (")[0] if text.startswith("failed N attempts") else text
+    if text.startswith(("failed N attempts", "seen, no grasp")):
+        return text.split(" (")[0]
+    return text
 
 
 def main() -> None:

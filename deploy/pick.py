@@ -151,8 +151,9 @@ class RunResult:
     stopped: str = ""  #: why the run ended before the table was clear (e.g. nothing reachable)
     given_up: list[int] = field(default_factory=list)  #: objects left after repeated failures
     #: each object left (twin: its true id) -> why: given up after failed attempts, no grasp
-    #: of it could be planned (the first planner reason), or never a target (hidden under
-    #: others, or not segmented as an object)
+    #: of it could be planned (the first planner reason), seen in the last frame but no
+    #: candidate of it ranked (the layer stage that dropped them), or never a target
+    #: (hidden under others, or not segmented as an object)
     left: dict[int, str] = field(default_factory=dict)
     #: twin: each object left -> how many spots of its exact surface a cup could seal and
     #: reach as it lies (:func:`sim.annotate.sealable_spots`; 0: none, whatever the camera
@@ -280,6 +281,7 @@ def pick_all(
     stopped_reason = ""
     given_up: set[int] = set()
     unplannable: dict[int, str] = {}
+    no_grasp: dict[int, str] = {}
     while max_attempts is None or len(attempts) < max_attempts:
         rec = attempt(
             robot, cup, cfg, policy, planner, segmenter, crop, len(attempts), memory, oracle
@@ -297,6 +299,7 @@ def pick_all(
             log.warning("stopping: %s", rec.reason)
             stopped_reason = rec.reason
             unplannable = rec.details.get("unplannable", {})
+            no_grasp = rec.details.get("no_grasp", {})
             break
         attempts.append(rec)
         if rec.success:
@@ -334,7 +337,7 @@ def pick_all(
         time.perf_counter() - t_run,
         stopped_reason,
         sorted(given_up),
-        left_reasons(remaining, attempts, given_up, unplannable, stopped_reason),
+        left_reasons(remaining, attempts, given_up, unplannable, stopped_reason, no_grasp),
         sealable,
         seen,
     )
@@ -346,8 +349,11 @@ def left_reasons(
     given_up: set[int],
     unplannable: dict[int, str],
     stopped: str,
+    no_grasp: dict[int, str] | None = None,
 ) -> dict[int, str]:
-    """Why each object ``remaining`` at the end was left (see :attr:`RunResult.left`)."""
+    """Why each object ``remaining`` at the end was left (see :attr:`RunResult.left`);
+    ``no_grasp``: the last frame's targets without a ranked grasp, and why."""
+    no_grasp = no_grasp or {}
     failed: dict[int, int] = {}
     for a in attempts:
         if not a.success:
@@ -361,7 +367,11 @@ def left_reasons(
         elif stopped.startswith("attempt budget"):
             out[o] = "attempt budget used up"
         elif o in failed:
-            out[o] = f"failed {failed[o]} attempts, then the run ended ({stopped})"
+            out[o] = f"failed {failed[o]} attempts, then the run ended ({stopped})" + (
+                f"; no grasp: {no_grasp[o]}" if o in no_grasp else ""
+            )
+        elif o in no_grasp:
+            out[o] = f"seen, no grasp: {no_grasp[o]}"
         else:
             out[o] = "never a target (hidden under others, or not segmented)"
     return out
@@ -672,8 +682,12 @@ def attempt(
         else {},
         views=[ViewFrame(lk.obs, lk.labels, lk.head) for lk in looks[1:]],
     )
+    # per target of this frame without a ranked grasp (twin: the true object under it), why
+    no_grasp = {_credit(oracle, looks, iid): r for iid, r in found.no_grasp.items()}
     if len(found.grasps) == 0:
-        return _not_moved("no grasp", timings, base)
+        rec = _not_moved("no grasp", timings, base)
+        rec.details["no_grasp"] = no_grasp
+        return rec
     if found.plan is None:
         why = found.why
         n_obj = len(set(found.grasps.object_id.tolist()))
@@ -688,6 +702,7 @@ def attempt(
         rec.details["unplannable"] = {
             _credit(oracle, looks, iid): r for iid, r in found.unplannable.items()
         }
+        rec.details["no_grasp"] = no_grasp
         return rec
     plan, chosen, grasps = found.plan, found.chosen, found.grasps
     timings["plan_chosen"] = plan.seconds
@@ -763,6 +778,8 @@ class Ranked:
     chosen: int = -1
     why: list[str] = field(default_factory=list)
     unplannable: dict[int, str] = field(default_factory=dict)
+    #: targets (fused ids) without a ranked grasp -> why (:func:`rank_views`)
+    no_grasp: dict[int, str] = field(default_factory=dict)
 
 
 @dataclass
@@ -801,11 +818,16 @@ def rank_views(looks: list[Look], fused: Fused, policy, cup, cfg: PickConfig, la
     """The candidates of every view on the targets, in the order the loop tries them:
     each view scored by the policy on its own, merged best of each object first
     (:func:`deploy.views.merge_ranked`), then regrouped by :func:`order_for_picking`.
-    Returns (Grasps, scores, view of each)."""
+    Returns (Grasps, scores, view of each, no_grasp): ``no_grasp`` says for each target
+    without a candidate left why (:func:`policy.layer.no_grasp_reason` over its stage
+    counts summed over the views, or that every ranked one lies on a spot that failed
+    before)."""
+    from policy.layer import no_grasp_reason
     from sim.grasp import Grasps
 
     empty = Grasps.concat([])
     parts = []
+    stages: dict[int, dict] = {}
     for lk in looks:
         try:
             pred = predict(lk.pobs, policy, cup, layer)
@@ -815,6 +837,11 @@ def rank_views(looks: list[Look], fused: Fused, policy, cup, cfg: PickConfig, la
             continue
         sel = np.isin(pred.grasps.object_id, list(fused.want))
         parts.append((pred.grasps.subset(sel), pred.scores[sel]))
+        for oid, c in pred.per_object.items():
+            if oid in fused.want:
+                acc = stages.setdefault(oid, dict.fromkeys(c, 0))
+                for k, v in c.items():
+                    acc[k] += v
     ranked, scores, view = merge_ranked(parts)
     limit = None if cfg.moment_fraction is None else cfg.moment_fraction * cup.torque_limit
     order = order_for_picking(
@@ -828,7 +855,17 @@ def rank_views(looks: list[Look], fused: Fused, policy, cup, cfg: PickConfig, la
         moment_limit=limit,
         return_index=True,
     )
-    return ranked.subset(order), scores[order], view[order]
+    left = set(np.unique(ranked.object_id[order]).tolist())
+    no_grasp = {}
+    for oid in sorted(fused.want - left):
+        c = stages.get(oid)
+        if c is None:
+            no_grasp[oid] = "no candidate point"
+        elif c["ranked"]:
+            no_grasp[oid] = f"all {c['ranked']} ranked candidates lie on spots that failed before"
+        else:
+            no_grasp[oid] = no_grasp_reason(c)
+    return ranked.subset(order), scores[order], view[order], no_grasp
 
 
 def rank_and_plan(robot, cup, cfg, policy, planner, looks: list[Look], memory, timings) -> Ranked:
@@ -859,7 +896,9 @@ def rank_and_plan(robot, cup, cfg, policy, planner, looks: list[Look], memory, t
         # once more with the relaxed layer (more candidates, a tighter safety margin)
         timings["layer"] = float(k)  # 1: the fallback layer ranked the logged candidates
         t = time.perf_counter()
-        out.grasps, out.scores, out.view = rank_views(looks, fused, policy, cup, cfg, layer)
+        out.grasps, out.scores, out.view, out.no_grasp = rank_views(
+            looks, fused, policy, cup, cfg, layer
+        )
         timings["infer"] += time.perf_counter() - t
         t = time.perf_counter()
         out.unplannable = {}

@@ -100,6 +100,9 @@ class Prediction:
     policy: str
     timings: dict = field(default_factory=dict)  #: s per stage
     counts: dict = field(default_factory=dict)  #: candidates at each stage
+    #: object id -> its candidates at each stage (candidates, on_ground, near_neighbour,
+    #: below_min_score, ranked), so a caller can say why an object got no grasp
+    per_object: dict = field(default_factory=dict)
 
     def __len__(self) -> int:
         return len(self.scores)
@@ -117,15 +120,7 @@ class Prediction:
             )
         if c["candidates"] == 0:
             return f"no candidate point on the {c['objects']} object(s)"
-        if c["on_ground"] + c["near_neighbour"] == c["candidates"]:
-            return (
-                f"all {c['candidates']} candidates were dropped by the safety margins "
-                f"({c['on_ground']} on the ground, {c['near_neighbour']} too near a neighbour)"
-            )
-        return (
-            f"all {c['candidates'] - c['on_ground'] - c['near_neighbour']} checked "
-            f"candidates scored below the minimum score ({c['below_min_score']} below it)"
-        )
+        return no_grasp_reason(c)
 
     def to_json(self, top: int | None = None) -> dict:
         k = len(self) if top is None else min(top, len(self))
@@ -147,6 +142,23 @@ class Prediction:
                 for i in range(k)
             ],
         )
+
+
+def no_grasp_reason(c: dict) -> str:
+    """Why candidates with these stage counts (:attr:`Prediction.per_object`, or the
+    totals) ranked none: the stage that dropped them."""
+    if c["candidates"] == 0:
+        return "no candidate point"
+    margins = c["on_ground"] + c["near_neighbour"]
+    if margins == c["candidates"]:
+        return (
+            f"all {c['candidates']} candidates were dropped by the safety margins "
+            f"({c['on_ground']} on the ground, {c['near_neighbour']} too near a neighbour)"
+        )
+    return (
+        f"all {c['candidates'] - margins} checked candidates scored below the minimum "
+        f"score ({margins} more dropped by the safety margins)"
+    )
 
 
 def candidate_points(obs: Observation, cup: CupSpec, cfg: LayerConfig) -> np.ndarray:
@@ -314,6 +326,16 @@ def predict(
         )
     t3 = time.perf_counter()
     good = scores >= cfg.min_score
+    per_object = {}
+    for oid in np.unique(cand.grasps.object_id):
+        mine, kmine = cand.grasps.object_id == oid, kept.grasps.object_id == oid
+        per_object[int(oid)] = dict(
+            candidates=int(mine.sum()),
+            on_ground=int((mine & (why == ON_GROUND)).sum()),
+            near_neighbour=int((mine & (why == NEAR_NEIGHBOUR)).sum()),
+            below_min_score=int((kmine & ~good).sum()),
+            ranked=int((kmine & good).sum()),
+        )
     kept, scores = kept.subset(good), scores[good]
     nms = cup.radius if cfg.nms_radius is None else cfg.nms_radius
     order, n_best = rank(kept.grasps, scores, nms)
@@ -336,4 +358,5 @@ def predict(
             below_min_score=int((~good).sum()),
             ranked=len(order),
         ),
+        per_object=per_object,
     )

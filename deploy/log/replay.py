@@ -109,7 +109,7 @@ def replay_log(path, execute: bool = False, top: int = 5) -> dict:
                 looks.append(Look(obs, None, labels, pobs, instance_ids(pobs)))
             layer = pick_cfg.fallback_layer if rec.timings.get("layer") == 1 else pick_cfg.layer
             fused = fuse_looks(looks, memory, pick_cfg)
-            grasps, _, _ = rank_views(looks, fused, policy, cup, pick_cfg, layer)
+            grasps, _, _, _ = rank_views(looks, fused, policy, cup, pick_cfg, layer)
             row["views"] = len(looks)
             row["same_ranking"] = same_top(
                 grasps.object_id,

@@ -435,3 +435,18 @@ def test_a_prompt_naming_nothing_seen_is_refused_at_the_first_look(twin):
         m = truth == oid
         best = max((i.mask & m).sum() / (i.mask | m).sum() for i in found)
         assert best > 0.5, (oid, twin.objects[oid].name, best)
+
+
+def test_objects_seen_without_a_grasp_say_which_stage_dropped_them(twin):
+    """The run-end rule: a run that stops with objects in view and none of their
+    candidates ranked names, per object, the stage that dropped them (here the policy's
+    score: a seal on noisy depth never scores a perfect 1), not "never a target"."""
+    from policy.layer import LayerConfig
+
+    cfg = PickConfig(layer=LayerConfig(min_score=1.0), fallback_layer=None, max_attempts=2)
+    res = pick_all(twin, twin.cup, cfg, oracle=twin)
+    assert not res.attempts and res.stopped == "no grasp"
+    assert set(res.left) == set(res.remaining) and res.remaining
+    seen = [o for o, why in res.left.items() if why.startswith("seen, no grasp")]
+    assert seen and set(seen) <= set(res.left_seen)
+    assert all("below the minimum score" in res.left[o] for o in seen), res.left

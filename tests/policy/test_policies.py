@@ -47,6 +47,28 @@ def test_predict_ranks_one_best_grasp_per_object_on_the_box_top(obs):
     assert np.all(np.diff(pred.scores[pred.n_best :]) <= 1e-9)  # next-best by score
 
 
+def test_per_object_stage_counts_add_up_and_say_why_an_object_got_nothing(obs):
+    from policy.layer import no_grasp_reason
+
+    pred = predict(obs, get_policy("analytic"), CUP, LayerConfig(per_object=24, min_score=0.9))
+    per = pred.per_object
+    assert set(per) == {1, 2}
+    for k in ("candidates", "on_ground", "near_neighbour", "below_min_score"):
+        assert sum(c[k] for c in per.values()) == pred.counts[k], k
+    assert sum(c["ranked"] for c in per.values()) >= len(pred)  # ranked before the NMS
+    ranked = set(pred.grasps.object_id.tolist())
+    for oid, c in per.items():
+        assert (c["ranked"] > 0) == (oid in ranked)
+    # a seal on noisy depth never scores a perfect 1: nothing passes, and the reason says so
+    none = predict(obs, get_policy("analytic"), CUP, LayerConfig(per_object=24, min_score=1.0))
+    assert len(none) == 0
+    assert all("below the minimum score" in no_grasp_reason(c) for c in none.per_object.values())
+    wide = predict(obs, get_policy("analytic"), CUP, LayerConfig(per_object=24, margin=0.5))
+    dropped = [c for c in wide.per_object.values() if c["ranked"] == 0]
+    assert dropped  # the box: every candidate has the sphere within half a metre
+    assert all("dropped by the safety margins" in no_grasp_reason(c) for c in dropped)
+
+
 def _qp_residual(w, r, mu, V, kappa):
     """min ||a + w||^2 over the suction contact wrench set, by SLSQP."""
     s3, s2 = np.sqrt(3), np.sqrt(2)
