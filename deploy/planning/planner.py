@@ -6,7 +6,8 @@ A pick is five segments, each a ruckig state-to-state trajectory (free ruckig ha
 offline intermediate waypoints, so segments are chained at rest):
 transit to the pre-grasp (``pregrasp`` m back along the approach, ``pregrasp_near`` where
 that is out of reach), straight approach to the contact (pressing ``press`` m in), straight
-lift (``lift`` m up, ``lift_low`` at the rim of the reach), transit to the drop point with
+lift (``retreat`` m back along the approach, then ``lift`` m up, ``lift_low`` at the rim of
+the reach), transit to the drop point with
 the cup held as at the lift, and back home after the release. Straight segments are joint-interpolated between
 IK solutions seeded one from the other; the tip's deviation from the line is checked and
 the segment subdivided where it exceeds ``line_tol``.
@@ -39,7 +40,13 @@ class PlanConfig:
     pregrasp: float = 0.10  #: m back from the contact along the approach
     pregrasp_near: float = 0.06  #: m, the pre-grasp tried when the first is out of reach
     press: float = 0.004  #: m pressed into the surface to seal
-    lift: float = 0.15  #: m straight up after sealing
+    #: m straight back along the approach after sealing, before the lift rises: the cup
+    #: leaves the press as it came. Rising straight up from a tilted approach shears the
+    #: pressed bellows by the rise times the tilt's sine before the object even moves: a
+    #: 36 g bottle gripped at a tilt was set down at strain 0.95 with 2.9 mm of shear and
+    #: no load (twin, level-2 scene 1005, attempt 0)
+    retreat: float = 0.02
+    lift: float = 0.15  #: m straight up after sealing (after the retreat)
     lift_low: float = 0.08  #: m, the lift tried when the first is out of reach (at the rim
     #: of the reach); the pick loop checks a rise of 5 cm
     via_heights: tuple[float, ...] = (0.15, 0.30)  #: m above the pre-grasp, via points tried
@@ -474,8 +481,17 @@ class Planner:
         approach = self.straight(q_pre, p_pre, p_contact, a)
         if approach is None:
             return PlanFailure("straight approach unreachable", time.perf_counter() - t0)
+        back, p_back = [], p_contact
+        if cfg.retreat > 0:
+            p_back = p_contact - cfg.retreat * a
+            back = self.straight(approach[-1], p_contact, p_back, a)
+            if back is None:
+                return PlanFailure(
+                    "retreat along the approach unreachable", time.perf_counter() - t0
+                )
+        q_back = back[-1] if back else approach[-1]
         for up in (cfg.lift, cfg.lift_low):
-            lift = self.straight(approach[-1], p_contact, p_contact + np.array([0.0, 0.0, up]), a)
+            lift = self.straight(q_back, p_back, p_back + np.array([0.0, 0.0, up]), a)
             if lift is not None:
                 break
         if lift is None:
@@ -501,7 +517,7 @@ class Planner:
         segs = {
             "transit": None,
             "approach": chain([q_pre, *approach], cfg.slow),
-            "lift": chain([approach[-1], *lift], cfg.slow),
+            "lift": chain([approach[-1], *back, *lift], cfg.slow),
             "place": None,
             "home": None,
         }

@@ -9,6 +9,7 @@ import threading
 import numpy as np
 import pytest
 import sapien
+import trimesh
 from typer.testing import CliRunner
 
 from deploy.cli import app
@@ -450,3 +451,48 @@ def test_objects_seen_without_a_grasp_say_which_stage_dropped_them(twin):
     seen = [o for o, why in res.left.items() if why.startswith("seen, no grasp")]
     assert seen and set(seen) <= set(res.left_seen)
     assert all("below the minimum score" in res.left[o] for o in seen), res.left
+
+
+def test_a_tilted_grasp_backs_out_along_its_approach_before_it_rises():
+    """The lift starts with a retreat along the approach (``PlanConfig.retreat``): rising
+    straight up from a tilted, pressed cup shears the bellows by the rise times the
+    tilt's sine before the object moves. The same 15-degree grasp on a free box, planned
+    both ways, strains the seal less with the retreat, and the lift's first part runs
+    back along the approach line."""
+    from deploy.pick import execute_pick
+    from deploy.planning.planner import PlanConfig, make_planner
+    from deploy.robot.twin import CalibrationError, SimFetch, TwinConfig
+
+    peak = {}
+    for retreat in (0.0, 0.02):
+        tw = SimFetch(
+            TwinConfig(num_objects=0, depth_model="ideal", calibration=CalibrationError())
+        )
+        box = trimesh.creation.box((0.08, 0.08, 0.04))
+        box.apply_translation([0.05, 0.0, 0.02])
+        (bid,) = tw.add_parts([("box", box, True)])
+        a = np.array([[np.sin(np.radians(15)), 0.0, -np.cos(np.radians(15))]])
+        g = Grasps([bid], [[0.05, 0.0, 0.04]], frame_from_approach(a))
+        planner = make_planner(tw.workspace, tw.cup, PlanConfig(retreat=retreat), tw.description)
+        plan, _, why = plan_first(
+            planner,
+            tw.joint_positions(),
+            tw.home,
+            g,
+            CollisionScene(np.zeros((0, 3))),
+            np.array(tw.cfg.drop_xyz),
+            5,
+        )
+        assert plan is not None, why
+        if retreat:
+            tips = [tw.kinematics.fk(q)[:3, 3] for q in plan.segments["lift"].positions]
+            contact = tw.kinematics.fk(plan.key_q["contact"])[:3, 3]
+            early = np.array([t - contact for t in tips if np.linalg.norm(t - contact) < 0.015])
+            # back along -a: offsets parallel to the approach (0.4 mm here; straight up: 4.8 mm)
+            lateral = early - np.outer(early @ -a[0], -a[0])
+            assert len(early) > 1 and np.linalg.norm(lateral, axis=1).max() < 0.002
+        out = execute_pick(tw, plan.segments, planner, 0.05, tw, bid, None)
+        assert out.success, out.reason
+        peak[retreat] = out.peak_strain
+        tw.close()
+    assert peak[0.02] < peak[0.0] - 0.05, peak
