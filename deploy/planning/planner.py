@@ -41,11 +41,14 @@ class PlanConfig:
     pregrasp_near: float = 0.06  #: m, the pre-grasp tried when the first is out of reach
     press: float = 0.004  #: m pressed into the surface to seal
     #: m straight back along the approach after sealing, before the lift rises: the cup
-    #: leaves the press as it came. Rising straight up from a tilted approach shears the
+    #: leaves the press as it came (``press`` plus the up to 4 mm before the contact at
+    #: which the twin's seal forms). Rising straight up from a tilted approach shears the
     #: pressed bellows by the rise times the tilt's sine before the object even moves: a
-    #: 36 g bottle gripped at a tilt was set down at strain 0.95 with 2.9 mm of shear and
-    #: no load (twin, level-2 scene 1005, attempt 0)
-    retreat: float = 0.02
+    #: 36 g bottle gripped at 26 degrees was set down at strain 0.95 with 2.9 mm of shear
+    #: (twin, level-2 scene 1005, attempt 0). Backing out further drags the object
+    #: sideways along the tilt: on the first attempts of 10 level-2 scenes, 8 mm picked 5,
+    #: 0 and 20 mm 4 each, with the lowest peak strain of the three on 4 of the 5
+    retreat: float = 0.008
     lift: float = 0.15  #: m straight up after sealing (after the retreat)
     lift_low: float = 0.08  #: m, the lift tried when the first is out of reach (at the rim
     #: of the reach); the pick loop checks a rise of 5 cm

@@ -464,7 +464,7 @@ def test_a_tilted_grasp_backs_out_along_its_approach_before_it_rises():
     from deploy.robot.twin import CalibrationError, SimFetch, TwinConfig
 
     peak = {}
-    for retreat in (0.0, 0.02):
+    for retreat in (0.0, 0.008):
         tw = SimFetch(
             TwinConfig(num_objects=0, depth_model="ideal", calibration=CalibrationError())
         )
@@ -487,12 +487,12 @@ def test_a_tilted_grasp_backs_out_along_its_approach_before_it_rises():
         if retreat:
             tips = [tw.kinematics.fk(q)[:3, 3] for q in plan.segments["lift"].positions]
             contact = tw.kinematics.fk(plan.key_q["contact"])[:3, 3]
-            early = np.array([t - contact for t in tips if np.linalg.norm(t - contact) < 0.015])
-            # back along -a: offsets parallel to the approach (0.4 mm here; straight up: 4.8 mm)
+            early = np.array([t - contact for t in tips if np.linalg.norm(t - contact) < 0.007])
+            # back along -a: offsets parallel to the approach (0.3 mm here; straight up: 2.3 mm)
             lateral = early - np.outer(early @ -a[0], -a[0])
-            assert len(early) > 1 and np.linalg.norm(lateral, axis=1).max() < 0.002
+            assert len(early) > 1 and np.linalg.norm(lateral, axis=1).max() < 0.001
         out = execute_pick(tw, plan.segments, planner, 0.05, tw, bid, None)
         assert out.success, out.reason
         peak[retreat] = out.peak_strain
         tw.close()
-    assert peak[0.02] < peak[0.0] - 0.05, peak
+    assert peak[0.008] < peak[0.0] - 0.05, peak
