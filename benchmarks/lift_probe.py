@@ -1,0 +1,118 @@
+"""What the seal goes through in one lift: the first attempt of a logged twin run, its grasp
+planned again on a fresh twin of the run (the state is the logged one only before the
+first attempt moves anything), executed by the loop's own sequence, with the suction
+joint's deformation and the contacts on the held object at every physics step.
+
+    python benchmarks/lift_probe.py runs/.../level2/scene005.mcap [--retreat 0.008] [--every 10]
+
+Prints, from the seal forming to the peak strain: the joint's compression (along < 0) or
+pull along the approach (mm), its shear (mm), stretch and bend over what breaks them, the
+object's height and the contact forces on it from each other body (N). Used to find why
+light objects were set down in the bins (docs/deploy.md, issue 17).
+"""
+
+from __future__ import annotations
+
+import argparse
+import warnings
+
+import numpy as np
+
+from deploy.log.replay import logged_run, logged_workspace
+from deploy.log.trial_log import read_trials
+from deploy.pick import execute_pick, plan_first
+from deploy.planning.planner import CollisionScene, PlanConfig, make_planner
+from deploy.robot.twin import SimFetch
+from sim.grasp import Grasps
+from sim.suction.cup import CupSpec
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("log")
+    ap.add_argument("--retreat", type=float, default=PlanConfig().retreat, help="m")
+    ap.add_argument("--every", type=int, default=10, help="print every Nth step")
+    a = ap.parse_args()
+    warnings.filterwarnings("ignore")
+    tf = read_trials(a.log)
+    meta = tf.metadata
+    rec = tf.attempts[0]
+    cup = CupSpec(**meta["cup"])
+    run = logged_run(meta, a.log)
+    twin = SimFetch(run.twin, cup, None)
+    planner = make_planner(logged_workspace(meta, a.log), cup, PlanConfig(retreat=a.retreat))
+    c = rec.chosen
+    g = Grasps(
+        [rec.candidate_objects[c]],
+        rec.candidate_positions[c : c + 1],
+        rec.candidate_rotations[c : c + 1],
+    )
+    plan, _, why = plan_first(
+        planner,
+        twin.joint_positions(),
+        twin.home,
+        g,
+        CollisionScene(rec.cloud_points),
+        np.array(twin.cfg.drop_xyz),
+        5,
+    )
+    if plan is None:
+        raise SystemExit(f"not plannable again: {why[:1]}")
+    rows = []
+    step = twin._step
+    dt = twin.sapien_scene.get_timestep()
+
+    def watched():
+        step()
+        j = twin.joint
+        if j is None or not j.attached:
+            return
+        attach, cf = j.attachment(), j.cup_entity.pose * j.in_cup
+        d = np.asarray(attach.p - cf.p)
+        along = float(d @ cf.to_transformation_matrix()[:3, 0])
+        shear = float(np.sqrt(max(d @ d - along * along, 0.0)))
+        stretch, angle = j._deformation()
+        held = twin.objects[twin.held].entity
+        forces = {}
+        for con in twin.sapien_scene.get_contacts():
+            ents = [b.entity for b in con.bodies]
+            if held in ents:
+                other = ents[1 - ents.index(held)].name
+                f = sum(np.linalg.norm(np.asarray(p.impulse)) for p in con.points) / dt
+                if f > 1e-3:
+                    forces[other] = forces.get(other, 0.0) + f
+        rows.append(
+            (
+                along * 1e3,
+                shear * 1e3,
+                stretch / j.max_stretch,
+                angle / (j.cup.bend_angle + j.lift.bend_margin),
+                float(held.pose.p[2]),
+                forces,
+            )
+        )
+
+    twin._step = watched
+    out = execute_pick(
+        twin, plan.segments, planner, run.pick.lift_check, twin, rec.object_id, run.pick.slip_strain
+    )
+    tilt = np.degrees(np.arccos(-rec.candidate_rotations[c][2, 0]))
+    print(
+        f"{a.log}: attempt 0 logged {rec.reason!r}; planned again with retreat {a.retreat} m: "
+        f"{out.reason!r}, peak strain {out.peak_strain}; object {twin.object_name(rec.object_id)}, "
+        f"approach {tilt:.0f} deg from straight down"
+    )
+    if not rows:
+        return
+    peak = int(np.argmax([max(r[2], r[3]) for r in rows]))
+    print("| step | along mm | shear mm | stretch | bend | object z m | contact forces N |")
+    print("|---:|---:|---:|---:|---:|---:|---|")
+    for k in list(range(0, peak, a.every)) + [peak]:
+        al, sh, st, be, z, f = rows[k]
+        fs = ", ".join(f"{n} {v:.2f}" for n, v in sorted(f.items()))
+        print(f"| {k} | {al:.2f} | {sh:.2f} | {st:.2f} | {be:.2f} | {z:.4f} | {fs} |")
+    twin.close()
+
+
+if __name__ == "__main__":
+    main()
