@@ -48,6 +48,13 @@ class LiftConfig:
     )
     bend_margin: float = 0.05  #: rad beyond the bend angle that breaks the seal
     rise_fraction: float = 0.8  #: the object must rise by this fraction of the lift
+    #: PhysX (position, velocity) solver iterations of a sealed object, so of the island of
+    #: bodies touching it (PhysX solves an island with the largest count among its bodies),
+    #: while the seal holds. At the scene's 10 / 1 the solver does not converge in a pile:
+    #: pressing, the drive pushed with 9 N of contacts against its 20 N limit, and pulling
+    #: it let a 36 g bottle stretch the seal to 0.95 of its break without rising, where 40 /
+    #: 8 gives the 20 N and lifts it (benchmarks/lift_probe.py, level-2 scene 1005)
+    solver_iterations: tuple[int, int] = (40, 8)
 
 
 def lift_profile(cfg: LiftConfig, dt: float) -> np.ndarray:
@@ -101,8 +108,15 @@ class SuctionJoint:
         self.in_obj = obj.pose.inv() * contact
         self.in_cup = cup_entity.pose.inv() * contact
         body = obj.find_component_by_type(sapien.physx.PhysxRigidDynamicComponent)
+        self._iterations = None
         if body is not None:
             body.wake_up()
+            self._iterations = (
+                body.get_solver_position_iterations(),
+                body.get_solver_velocity_iterations(),
+            )
+            body.set_solver_position_iterations(max(lift.solver_iterations[0], self._iterations[0]))
+            body.set_solver_velocity_iterations(max(lift.solver_iterations[1], self._iterations[1]))
             self.drive = scene.create_drive(cup_entity, self.in_cup, obj, self.in_obj)
             self._drive_on = obj
         else:
@@ -167,6 +181,9 @@ class SuctionJoint:
             body = self.obj.find_component_by_type(sapien.physx.PhysxRigidDynamicComponent)
             if body is not None:
                 body.wake_up()
+                if self._iterations is not None:
+                    body.set_solver_position_iterations(self._iterations[0])
+                    body.set_solver_velocity_iterations(self._iterations[1])
             self.attached = False
 
 

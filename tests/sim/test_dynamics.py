@@ -85,3 +85,70 @@ def test_lift_profile_is_smooth_and_reaches_the_height():
     v = np.diff(z) * 240
     assert v.max() <= cfg.speed + 1e-6 and np.all(v >= -1e-9)
     assert np.abs(np.diff(v) * 240).max() <= cfg.accel * 1.01
+
+
+def _press_and_lift(iterations):
+    """A 36 g plate under the edge of a 0.5 kg slab, between two neighbours: a kinematic
+    cup seals on its free end, presses 8 mm in (the drive's spring asks 80 N, capped at
+    20 N), then lifts 3 cm. Returns the contact force on the plate at the press (N, up)
+    and the seal's strain at the top."""
+    from sim.suction.dynamics import SuctionJoint
+
+    scene = new_scene()
+
+    def box(half, pos, mass):
+        b = scene.create_actor_builder()
+        b.add_box_collision(half_size=half)
+        b.set_physx_body_type("dynamic")
+        e = b.build()
+        e.set_pose(sapien.Pose(pos))
+        e.find_component_by_type(sapien.physx.PhysxRigidDynamicComponent).set_mass(mass)
+        return e
+
+    plate = box([0.03, 0.03, 0.01], [0, 0, 0.01], 0.036)
+    for x in (-0.0605, 0.0605, -0.121, 0.121):
+        box([0.03, 0.03, 0.01], [x, 0, 0.01], 0.3)
+    box([0.05, 0.05, 0.005], [0.04, 0, 0.025], 0.5)
+    for _ in range(240):
+        scene.step()
+    ent = sapien.Entity()
+    body = sapien.physx.PhysxRigidDynamicComponent()
+    body.set_kinematic(True)
+    ent.add_component(body)
+    down = [0.7071068, 0, 0.7071068, 0]  # the cup frame's x axis (the approach) down
+    ent.set_pose(sapien.Pose([-0.015, 0, 0.02], down))
+    scene.add_entity(ent)
+    joint = SuctionJoint(
+        scene,
+        ent,
+        plate,
+        sapien.Pose([-0.015, 0, 0.02], down),
+        load_cup("bellows_15mm"),
+        LiftConfig(solver_iterations=iterations),
+    )
+    dt = scene.get_timestep()
+    for k in range(120):
+        body.set_kinematic_target(sapien.Pose([-0.015, 0, 0.02 - min(k / 60, 1) * 0.008], down))
+        scene.step()
+    up = 0.0
+    for c in scene.get_contacts():
+        ents = [b.entity for b in c.bodies]
+        if plate in ents:
+            sign = 1 if ents.index(plate) == 1 else -1
+            up += sign * sum(float(np.asarray(p.impulse)[2]) for p in c.points) / dt
+    for k in range(240):
+        body.set_kinematic_target(sapien.Pose([-0.015, 0, 0.012 + k / 240 * 0.03], down))
+        scene.step()
+    return -up, joint.strain()
+
+
+def test_a_sealed_object_in_a_pile_gets_the_drive_force_it_is_owed():
+    """The solver iterations of a sealed object (``LiftConfig.solver_iterations``): at
+    the scene's 10 / 1 PhysX does not converge among the plate's contacts, so the capped
+    drive presses with a fraction of its 20 N and, pulling, stretches the seal past its
+    break; with the default 40 / 8 it presses with most of it and lifts the plate (and
+    the slab's edge) within the seal's strength."""
+    pressed, strain = _press_and_lift((40, 8))
+    assert pressed > 12.0 and strain < 0.95, (pressed, strain)
+    pressed, strain = _press_and_lift((1, 1))  # the body's own 10 / 1 stays
+    assert pressed < 8.0 and strain > 1.0, (pressed, strain)
