@@ -217,9 +217,18 @@ def _first_scene_cup(out: Path) -> dict | None:
     return None
 
 
+#: what a setting recorded by no older dataset meant before it existed (the behaviour of
+#: the code then), so that such a dataset resumed under other physics is refused rather
+#: than mixed: PhysX's 10 / 1 solver iterations for a sealed object
+LEGACY_SETTINGS = {"annotate.lift.solver_iterations": [10, 1]}
+
+
 def settings_diff(old: dict, new: dict) -> list[str]:
-    """``key old -> new`` for every setting of ``new`` that ``old`` records otherwise."""
+    """``key old -> new`` for every setting of ``new`` that ``old`` records otherwise (a
+    setting ``old`` predates counts as its :data:`LEGACY_SETTINGS` value)."""
     a, b = _flat(old), _flat(new)
+    for k, v in LEGACY_SETTINGS.items():
+        a.setdefault(k, v)
     # the cup compares by content (cup_spec); its name alone changes no label
     skip = set(RESUMABLE) | {"cup", "cup_spec.name"}
     keys = [k for k in b if k not in skip and k in a and a[k] != b[k]]

@@ -180,3 +180,17 @@ def test_cup_presets_and_bad_yaml(tmp_path):
     bad.write_text("radius: 0.01\n")
     with pytest.raises(SimError, match="missing keys"):
         load_cup(bad)
+
+
+def test_a_dataset_older_than_a_physics_setting_is_not_resumed_under_the_new_one():
+    """A record without ``annotate.lift.solver_iterations`` was labelled with PhysX's 10 /
+    1 iterations: resuming it with today's 40 / 8 would mix two physics in one dataset."""
+    from sim.dataset import DatasetConfig, _record, settings_diff
+    from sim.suction.cup import load_cup
+
+    new = _record(DatasetConfig(), load_cup("bellows_15mm"))
+    old = json.loads(json.dumps(new))
+    assert settings_diff(old, new) == []  # the same settings, through JSON
+    del old["annotate"]["lift"]["solver_iterations"]
+    diff = settings_diff(old, new)
+    assert len(diff) == 1 and diff[0].startswith("annotate.lift.solver_iterations [10, 1]")
