@@ -45,9 +45,10 @@ class PlanConfig:
     #: which the twin's seal forms). Rising straight up from a tilted approach shears the
     #: pressed bellows by the rise times the tilt's sine before the object even moves: a
     #: 36 g bottle gripped at 26 degrees was set down at strain 0.95 with 2.9 mm of shear
-    #: (twin, level-2 scene 1005, attempt 0). Backing out further drags the object
-    #: sideways along the tilt: on the first attempts of 10 level-2 scenes, 8 mm picked 5,
-    #: 0 and 20 mm 4 each, with the lowest peak strain of the three on 4 of the 5
+    #: (twin, level-2 scene 1005, attempt 0, PhysX at 10 / 1 iterations). Backing out
+    #: further drags the object sideways along the tilt: on the first attempts of level-2
+    #: scenes 1000-1008, 8 mm picked 5, 0 and 20 mm 4 each. A free box slides along with
+    #: the cup, so there the gain is small (peak strain 0.19 against 0.22 at 15 degrees)
     retreat: float = 0.008
     lift: float = 0.15  #: m straight up after sealing (after the retreat)
     lift_low: float = 0.08  #: m, the lift tried when the first is out of reach (at the rim

@@ -202,13 +202,24 @@ class _StillRobot:
 
 def test_zero_attempts_never_touch_the_robot(monkeypatch):
     monkeypatch.setattr("deploy.pick.make_planner", lambda *a, **k: None)
-    cup = SimpleNamespace(radius=0.015)
+    import trimesh
+
+    from sim.suction.cup import load_cup
+    from sim.suction.geometry import SceneGeometry
+
+    cup = load_cup("bellows_15mm")
+    box = trimesh.creation.box((0.08, 0.06, 0.04))
+    box.apply_translation([0.0, 0.0, 0.02])
     oracle = SimpleNamespace(
         catalogue=lambda: {1: dict(name="red box", color="red", category="box")},
         on_table=lambda: [1],
+        geometry=lambda: SceneGeometry({1: box}),
+        truth_masks=lambda: None,
     )
     res = pick_all(_StillRobot(), cup, PickConfig(max_attempts=0), oracle=oracle)
     assert res.attempts == [] and not res.cleared and res.remaining == [1]
+    # the twin's check of what is left: a free box top seals, and no frame was taken
+    assert res.left_sealable[1] > 0 and res.left_seen == []
     assert "budget of 0" in res.stopped
     with pytest.raises(AssertionError, match="robot.now"):  # the default budget attempts
         pick_all(_StillRobot(), cup, PickConfig(max_attempts=None), oracle=oracle)
