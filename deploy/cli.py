@@ -224,6 +224,7 @@ def run_picks(
     checkpoint: str | None = None,
     views: str = "fallback",
     slip_strain: float = 0.95,
+    nudges: int = 3,
 ) -> dict:
     """The body of ``pick-all`` / ``pick``: returns the run summary.
 
@@ -235,6 +236,7 @@ def run_picks(
     """
     from calibration.result import calibration_to_data
     from deploy.log.trial_log import TrialLogger
+    from deploy.nudge import NudgeConfig, is_nudge
     from deploy.pick import PickConfig, RunConfig, first_look, pick_all
     from deploy.robot.twin import CalibrationError, SimFetch, TwinConfig
     from deploy.views import ViewConfig
@@ -257,6 +259,7 @@ def run_picks(
             "(0, 1], or 0 to never set an object down"
         )
     view_cfg = ViewConfig(mode=views)  # a bad --views is refused before anything is built
+    nudge_cfg = NudgeConfig(budget=nudges)  # and so is a bad --nudges
     seg_cfg = SegmenterConfig(segmenter or default_segmenter_name(weights), weights=weights)
     robot_kind, robot_choice = choose_robot(robot_kind, ros_config)
     if robot_kind == "ros2" and seg_cfg.name == "sim":
@@ -332,6 +335,7 @@ def run_picks(
         give_up_after=None if give_up_after == 0 else give_up_after,  # 0: never give up
         views=view_cfg,
         slip_strain=None if slip_strain == 0 else slip_strain,  # 0: never set down
+        nudge=nudge_cfg,
     )
     run = RunConfig(
         robot=robot_kind,
@@ -374,7 +378,13 @@ def run_picks(
         def on_attempt(rec):
             if logger is not None:
                 logger.write(rec)
-            if not quiet:
+            if not quiet and is_nudge(rec.details):
+                typer.echo(
+                    f"nudge        object {rec.object_id:>3} {rec.object_name:<20.20} "
+                    f"({rec.details['stuck']}): {rec.reason}",
+                    err=True,
+                )
+            elif not quiet:
                 t = rec.timings
                 score = rec.candidate_scores[rec.chosen] if rec.chosen >= 0 else float("nan")
                 typer.echo(
@@ -427,6 +437,18 @@ def run_picks(
         prompt=prompt,
         search=search,
         objects_picked=len({a.object_id for a in res.attempts if a.success}),
+        nudges=[
+            dict(
+                index=n.index,
+                object_id=n.object_id,
+                object=n.object_name,
+                reason=n.reason,
+                stuck=n.details["stuck"],
+                push=n.details["push"],
+                timings=n.timings,
+            )
+            for n in res.nudges
+        ],
         seconds=res.seconds,
         log=str(log_path) if log_path else None,
         log_replaced=logger is not None and logger.replacing,
@@ -458,6 +480,7 @@ def _summary_line(res: dict) -> str:
             else "left: " + str(res["remaining"])
         )
         + (f" ({res['stopped']})" if res.get("stopped") else "")
+        + (f"; {len(res['nudges'])} nudge(s)" if res.get("nudges") else "")
         + " "
         f"({res['seconds']:.0f} s)" + (f"; log {res['log']}" if res["log"] else "")
     )
@@ -502,6 +525,10 @@ def _pick_command(search: bool, as_json: bool, verbose: bool, **opts) -> None:
     print(json.dumps(res)) if as_json else typer.echo(_summary_line(res))
 
 
+_NUDGES_HELP = (
+    "Pushes per run where an observation gives no plannable grasp: the cup pushes the "
+    "highest object without a grasp and the loop looks again (0: end the run there)."
+)
 _VIEWS_HELP = (
     "Head views per attempt: single | fallback (the default: two more head poses when the "
     "first view shows no target or nothing plannable, fused in the table frame) | always."
@@ -547,6 +574,7 @@ def _pick_cli(name: str, search: bool, prompt_option, doc: str) -> None:
         calibration: str = typer.Option(None, help=_CALIBRATION_HELP),
         views: str = typer.Option("fallback", help=_VIEWS_HELP),
         slip_strain: float = typer.Option(0.95, min=0.0, max=1.0, help=_SLIP_HELP),
+        nudges: int = typer.Option(3, min=0, help=_NUDGES_HELP),
         as_json: bool = typer.Option(False, "--json", help="Print one JSON object on stdout."),
         verbose: bool = typer.Option(False, "--verbose", "-v"),
     ) -> None:
@@ -577,6 +605,7 @@ def _pick_cli(name: str, search: bool, prompt_option, doc: str) -> None:
             calibration=calibration,
             views=views,
             slip_strain=slip_strain,
+            nudges=nudges,
         )
 
     command.__doc__ = doc

@@ -24,6 +24,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from deploy.nudge import NUDGE, NudgeConfig, is_nudge, nudge_targets, pushes
 from deploy.planning.planner import CollisionScene, PickPlan, PlanConfig, Planner, make_planner
 from deploy.types import (
     AttemptRecord,
@@ -94,6 +95,9 @@ class PickConfig:
     #: reported), as an operator would rather than hammering an object the cup cannot hold;
     #: None: keep trying until the attempts run out
     give_up_after: int | None = 2
+    #: where an observation gives no plannable grasp: push an object it sees and look
+    #: again, this many times per run, instead of ending the run (:mod:`deploy.nudge`)
+    nudge: NudgeConfig = field(default_factory=NudgeConfig)
 
     def __post_init__(self):
         if self.max_attempts is not None and self.max_attempts < 0:
@@ -160,6 +164,8 @@ class RunResult:
     #: saw), and the objects left that the last frame showed
     left_sealable: dict[int, int] = field(default_factory=dict)
     left_seen: list[int] = field(default_factory=list)
+    #: the nudges the run made (:mod:`deploy.nudge`), in order: not pick attempts
+    nudges: list[AttemptRecord] = field(default_factory=list)
 
     @property
     def successes(self) -> int:
@@ -231,6 +237,9 @@ class LoopMemory:
     picked_targets: int = 0  #: successful picks of an object the prompt names
     on_target: bool = True  #: the last attempt was on an object the prompt names (not search)
     seen: list[str] = field(default_factory=list)  #: labels of the last frame's instances
+    #: world points of each nudge so far: the pushed object's centre and the push's end
+    nudged: list[np.ndarray] = field(default_factory=list)
+    nudges: int = 0  #: nudges made in the run
 
     def failures_in(self, points: np.ndarray, instance: np.ndarray, radius: float = 0.02):
         """The failures as (this frame's instance id, spot): the instance whose observed
@@ -282,14 +291,14 @@ def pick_all(
     given_up: set[int] = set()
     unplannable: dict[int, str] = {}
     no_grasp: dict[int, str] = {}
+    nudges: list[AttemptRecord] = []
     while max_attempts is None or len(attempts) < max_attempts:
-        rec = attempt(
-            robot, cup, cfg, policy, planner, segmenter, crop, len(attempts), memory, oracle
-        )
+        index = len(attempts) + len(nudges)  # the record's place in the log
+        rec = attempt(robot, cup, cfg, policy, planner, segmenter, crop, index, memory, oracle)
         if max_attempts is None:  # a real robot: 2 x the instances of the first frame + 3
             max_attempts = 2 * len(memory.seen) + 3
         if rec is None:  # nothing (left) to pick
-            if not attempts and not memory.picked_targets and not cfg.search:
+            if not attempts and not nudges and not memory.picked_targets and not cfg.search:
                 raise NoMatchError(no_match_message(cfg.prompt, len(memory.seen)))
             cleared = True
             if given_up:
@@ -301,6 +310,11 @@ def pick_all(
             unplannable = rec.details.get("unplannable", {})
             no_grasp = rec.details.get("no_grasp", {})
             break
+        if is_nudge(rec.details):  # the pile was pushed: not an attempt; look again
+            nudges.append(rec)
+            if on_attempt:
+                on_attempt(rec)
+            continue
         attempts.append(rec)
         if rec.success:
             memory.picked_targets += int(memory.on_target)
@@ -340,6 +354,7 @@ def pick_all(
         left_reasons(remaining, attempts, given_up, unplannable, stopped_reason, no_grasp),
         sealable,
         seen,
+        nudges,
     )
 
 
@@ -687,7 +702,7 @@ def attempt(
     if len(found.grasps) == 0:
         rec = _not_moved("no grasp", timings, base)
         rec.details["no_grasp"] = no_grasp
-        return rec
+        return nudge(robot, cup, cfg, planner, found, looks, memory, oracle, rec)
     if found.plan is None:
         why = found.why
         n_obj = len(set(found.grasps.object_id.tolist()))
@@ -703,7 +718,7 @@ def attempt(
             _credit(oracle, looks, iid): r for iid, r in found.unplannable.items()
         }
         rec.details["no_grasp"] = no_grasp
-        return rec
+        return nudge(robot, cup, cfg, planner, found, looks, memory, oracle, rec)
     plan, chosen, grasps = found.plan, found.chosen, found.grasps
     timings["plan_chosen"] = plan.seconds
     for name, seg in plan.segments.items():  # planned segment durations (replay splits by them)
@@ -749,6 +764,118 @@ def attempt(
         ),
         **base,
     )
+
+
+def nudge(
+    robot: Robot,
+    cup: CupSpec,
+    cfg: PickConfig,
+    planner: Planner,
+    found: Ranked,
+    looks: list[Look],
+    memory: LoopMemory,
+    oracle: TwinOracle | None,
+    stuck: AttemptRecord,
+) -> AttemptRecord:
+    """Where attempt ``stuck`` found nothing to plan: push one of the objects it saw
+    (:mod:`deploy.nudge`) while the run's nudge budget lasts. Returns the nudge's record
+    (``details["action"] == "nudge"``), or ``stuck`` with ``details["nudge"]`` saying why
+    none was made."""
+    ncfg = cfg.nudge
+    if memory.nudges >= ncfg.budget:
+        stuck.details["nudge"] = f"none: the run's {ncfg.budget} nudge(s) are used up"
+        return stuck
+    t = time.perf_counter()
+    candidates = set(found.no_grasp) | set(found.unplannable)
+    order = nudge_targets(found.points, found.inst, candidates, memory.nudged, ncfg)
+    scene = CollisionScene(found.points, found.inst)
+    q_now, home = robot.joint_positions(), np.array(robot.workspace.home)
+    plan, push, why = None, None, []
+    for target in order:
+        for p in pushes(found.points, found.inst, target, cup.radius, robot.workspace.crop, ncfg):
+            res = planner.plan_push(q_now, home, p.start, p.end, scene, target, ncfg.rise)
+            if isinstance(res, PickPlan):
+                plan, push = res, p
+                break
+            why.append(res.reason)
+        if plan is not None:
+            break
+    timings = dict(stuck.timings)
+    timings["nudge_plan"] = time.perf_counter() - t
+    if plan is None:
+        stuck.timings = timings
+        stuck.details["nudge"] = (
+            f"none planned: {len(order)} object(s) to push, {len(why)} pushes tried"
+            + (f" (first: {why[0]})" if why else "")
+        )
+        return stuck
+    memory.nudges += 1
+    memory.nudged += [push.centre.copy(), push.end.copy()]
+    oid = _credit(oracle, looks, push.target)
+    t = time.perf_counter()
+    executed, completed, reason = execute_nudge(robot, plan.segments, planner)
+    timings["execute"] = time.perf_counter() - t
+    for name, seg in plan.segments.items():
+        timings[f"seg_{name}"] = seg.duration
+    moved = [e for e in executed if len(e)]
+    details = dict(stuck.details, action=NUDGE, push=push.describe(), stuck=stuck.reason)
+    details.pop("nudge", None)
+    rec = AttemptRecord(
+        chosen=-1,
+        planned=JointTrajectory.concat(list(plan.segments.values())),
+        executed=JointTrajectory.concat(moved) if moved else empty_trajectory(robot.joint_names),
+        vacuum=[],
+        success=completed,
+        reason=f"nudge: {reason}",
+        object_id=oid,
+        object_name="" if oracle is None else oracle.object_name(oid),
+        level="" if oracle is None else oracle.level,
+        scene="" if oracle is None else oracle.scene,
+        timings=timings,
+        details=details,
+        **{
+            k: getattr(stuck, k)
+            for k in (
+                "index",
+                "stamp_ns",
+                "observation",
+                "cloud_points",
+                "cloud_rgb",
+                "candidate_positions",
+                "candidate_rotations",
+                "candidate_scores",
+                "candidate_objects",
+                "tf",
+                "policy",
+                "instances",
+                "segmenter",
+                "views",
+            )
+        },
+    )
+    log.info("nudge %d: object %d, %s", memory.nudges, oid, rec.reason)
+    return rec
+
+
+#: the segments of a nudge's plan, in order (:meth:`Planner.plan_push`)
+NUDGE_SEGMENTS = ("transit", "approach", "push", "lift", "home")
+
+
+def execute_nudge(
+    robot: Robot, segments: dict[str, JointTrajectory], planner: Planner
+) -> tuple[list[JointTrajectory], bool, str]:
+    """A planned push executed (the loop's and ``deploy replay --execute``'s): its
+    segments in order, the vacuum off; where one stops, home from wherever the arm is.
+    Returns (what each executed segment measured, whether all completed, what happened)."""
+    executed = []
+    for name in NUDGE_SEGMENTS:
+        ex = robot.execute(segments[name])
+        executed.append(ex.executed)
+        if not ex.completed:
+            back = planner.segment(robot.joint_positions(), np.array(robot.workspace.home))
+            executed.append(robot.execute(back).executed)
+            return executed, False, f"{name} stopped: {ex.reason}"
+    return executed, True, "pushed"
 
 
 def _credit(oracle: TwinOracle | None, looks: list[Look], iid: int) -> int:

@@ -9,6 +9,7 @@ from __future__ import annotations
 import numpy as np
 
 from deploy.log.trial_log import TrialLogError, read_trials
+from deploy.nudge import is_nudge
 from policy.policies import get_policy
 from sim.errors import ConfigError, SimError
 from sim.suction.cup import CupSpec, load_cup
@@ -16,13 +17,14 @@ from sim.suction.cup import CupSpec, load_cup
 SEGMENTS = ("transit", "approach", "lift", "place", "home")
 
 
-def _split(planned, timings: dict) -> dict:
-    """The planned trajectory cut back into its segments (durations logged in timings)."""
+def _split(planned, timings: dict, names=SEGMENTS) -> dict:
+    """The planned trajectory cut back into its segments ``names`` (durations logged in
+    timings)."""
     from deploy.types import JointTrajectory
 
     out, t0 = {}, 0.0
     tol = 1e-6  # s: the boundaries are sums of durations, the times a concatenation's
-    for name in SEGMENTS:
+    for name in names:
         d = timings.get(f"seg_{name}")
         if d is None:
             return {}
@@ -121,7 +123,14 @@ def replay_log(path, execute: bool = False, top: int = 5) -> dict:
             row["compared"] = int(min(top, max(len(grasps), len(rec.candidate_positions))))
         if not rec.success and rec.chosen >= 0:
             memory.failures.append((rec.candidate_positions[rec.chosen].copy(), rec.object_id))
-        if twin is not None and rec.planned is not None:
+        if is_nudge(rec.details):  # a push of the pile: executed again, never scored
+            row["action"] = "nudge"
+            if twin is not None:
+                from deploy.pick import NUDGE_SEGMENTS, execute_nudge
+
+                segs = _split(rec.planned, rec.timings, NUDGE_SEGMENTS)
+                row["replayed_nudge"] = bool(segs) and execute_nudge(twin, segs, planner)[1]
+        elif twin is not None and rec.planned is not None:
             row["replayed_success"] = _re_execute(twin, planner, rec, pick_cfg)
         rows.append(row)
     n_same = sum(r.get("same_ranking", False) for r in rows)
@@ -218,14 +227,20 @@ def format_replay(res: dict) -> str:
         + ("" if res["intact"] else f"  (log damaged: {res['error']}; replayed what is intact)")
     ]
     for r in res["rows"]:
-        parts = [
-            f"attempt {r['index'] + 1:>3}: logged {'ok' if r['logged_success'] else r['logged_reason']}"
-        ]
+        if r.get("action") == "nudge":
+            parts = [f"nudge   {r['index'] + 1:>3}: logged {r['logged_reason']}"]
+        else:
+            parts = [
+                f"attempt {r['index'] + 1:>3}: logged "
+                f"{'ok' if r['logged_success'] else r['logged_reason']}"
+            ]
         if "same_ranking" in r:
             parts.append(
                 f"ranking {'same' if r['same_ranking'] else 'DIFFERENT'} (top {r['compared']})"
             )
         if "replayed_success" in r:
             parts.append(f"re-executed: {'picked' if r['replayed_success'] else 'not picked'}")
+        if "replayed_nudge" in r:
+            parts.append(f"re-executed: {'pushed' if r['replayed_nudge'] else 'push stopped'}")
         lines.append("  " + ", ".join(parts))
     return "\n".join(lines)

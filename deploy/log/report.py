@@ -18,6 +18,7 @@ from pathlib import Path
 from typing import Any
 
 from deploy.log.trial_log import TrialLogError, read_trials
+from deploy.nudge import is_nudge
 from sim.files import atomic_write_bytes
 
 OUT_FILES = ("report.md", "report.csv", "success_rate.png")  #: what ``--out`` receives
@@ -33,6 +34,7 @@ CSV_COLUMNS = [
     "success_rate",
     "objects_grasped",
     "objects_total",
+    "nudges",
 ]
 
 
@@ -41,6 +43,7 @@ class _Group:
     attempts: int = 0
     successes: int = 0
     grasped: int = 0
+    nudges: int = 0  #: pushes of the pile (deploy.nudge), not attempts
     total: int | None = 0
     runs: set[int] = field(default_factory=set)
 
@@ -55,6 +58,7 @@ class _Group:
             "success_rate": self.successes / self.attempts if self.attempts else None,
             "objects_grasped": self.grasped,
             "objects_total": self.total,
+            "nudges": self.nudges,
         }
 
 
@@ -92,6 +96,7 @@ def _table(runs: list[dict[str, Any]], policy: str | None) -> tuple[list[dict], 
             g = groups[level]
             mine = [a for a in atts if a["level"] == level]
             g.runs.add(r["run"])
+            g.nudges += r["nudges"] if level == levels[0] else 0
             g.attempts += len(mine)
             g.successes += sum(a["success"] for a in mine)
             g.grasped += len({a["object_id"] for a in mine if a["success"] and a["object_id"] > 0})
@@ -103,6 +108,7 @@ def _table(runs: list[dict[str, Any]], policy: str | None) -> tuple[list[dict], 
                 else:
                     g.total += n_obj
         overall.runs.add(r["run"])
+        overall.nudges += r["nudges"]
         overall.attempts += len(atts)
         overall.successes += sum(a["success"] for a in atts)
         overall.grasped += len(
@@ -135,8 +141,9 @@ def trial_report(paths: list[str | Path] | str | Path) -> dict[str, Any]:
     ``not_trial`` (files that are no trial log, not counted), ``duplicates`` (a log given
     twice, by path or as a copy of the same run, is counted once: the copy with the most
     complete attempts; one line each) and ``notes``. A row has policy, level, runs,
-    attempts, failed, successes, success_rate (None without attempts), objects_grasped
-    and objects_total (None when a run lacks ``num_objects``).
+    attempts, failed, successes, success_rate (None without attempts), objects_grasped,
+    objects_total (None when a run lacks ``num_objects``) and nudges (pushes of the pile,
+    :mod:`deploy.nudge`: logged, never counted as attempts).
     """
     if isinstance(paths, str | Path):
         paths = [paths]
@@ -193,7 +200,7 @@ def trial_report(paths: list[str | Path] | str | Path) -> dict[str, Any]:
         files.append(
             {
                 "path": path,
-                "attempts": len(tf.outcomes),
+                "attempts": sum(not is_nudge(a.get("details")) for a in tf.outcomes),
                 "intact": tf.intact,
                 "error": tf.error,
             }
@@ -216,7 +223,9 @@ def trial_report(paths: list[str | Path] | str | Path) -> dict[str, Any]:
                         "object_id": a["object_id"],
                     }
                     for a in tf.outcomes
+                    if not is_nudge(a.get("details"))  # a push, not a pick attempt
                 ],
+                "nudges": sum(is_nudge(a.get("details")) for a in tf.outcomes),
             }
         )
     rows, all_row, notes = _table(runs, None)
@@ -262,7 +271,7 @@ def _rows_for_table(rep: dict[str, Any]) -> list[dict[str, Any]]:
 def format_report(rep: dict[str, Any]) -> str:
     """Markdown table like the paper's Table III (a Policy column when several policies)."""
     multi = bool(rep.get("policies"))
-    head = ["Level", "Attempts", "Failed", "Success rate", "Objects grasped/total"]
+    head = ["Level", "Attempts", "Failed", "Success rate", "Objects grasped/total", "Nudges"]
     if multi:
         head.insert(1, "Policy")
     lines = ["| " + " | ".join(head) + " |", "|" + "|".join("---" for _ in head) + "|"]
@@ -273,6 +282,7 @@ def format_report(rep: dict[str, Any]) -> str:
             str(r["failed"]),
             _rate(r["success_rate"]),
             _objects(r),
+            str(r["nudges"]),
         ]
         if multi:
             cells.insert(1, r["policy"])

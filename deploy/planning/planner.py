@@ -584,6 +584,78 @@ class Planner:
         key = dict(pre=q_pre, contact=approach[-1], lift=lift[-1], drop=q_drop)
         return PickPlan(segs, key, time.perf_counter() - t0)
 
+    # ------------------------------------------------------------------ a push
+    def plan_push(
+        self,
+        q_now: np.ndarray,
+        q_home: np.ndarray,
+        start: np.ndarray,
+        end: np.ndarray,
+        scene: CollisionScene | None,
+        target: int | None,
+        rise: float = 0.10,
+    ) -> PickPlan | PlanFailure:
+        """A push with the cup pointing down (:mod:`deploy.nudge`): transit to ``rise`` m
+        above ``start``, straight down to it ("approach"), straight along the table to
+        ``end`` ("push", the cup's tip at the same height), straight up ``rise`` m ("lift")
+        and home. The cup and tool touch the pushed object and what it shoves by design:
+        the rest of the arm must clear the scene (``target``'s points excluded) on every
+        segment, and the transit clears it whole."""
+        t0 = time.perf_counter()
+        self.fresh()
+        ik0, rk0 = self._ik_s, self._ruckig_s
+        cfg = self.cfg
+        down = np.array([0.0, 0.0, -1.0])
+        p0, p1 = np.asarray(start, float), np.asarray(end, float)
+        up = np.array([0.0, 0.0, rise])
+        q_pre = self.solve(p0 + up, down, q_now, q_home, free=True)
+        if q_pre is None:
+            return PlanFailure("above the push start unreachable (no IK solution)", 0.0)
+        descend = self.straight(q_pre, p0 + up, p0, down)
+        if descend is None:
+            return PlanFailure("straight descent to the push start unreachable", 0.0)
+        push = self.straight(descend[-1], p0, p1, down, depth=3)
+        if push is None:
+            return PlanFailure("straight push unreachable", 0.0)
+        rise_q = self.straight(push[-1], p1, p1 + up, down)
+        if rise_q is None:
+            return PlanFailure("straight rise after the push unreachable", 0.0)
+
+        def chain(qs, scale):
+            parts = [self.segment(x, y, scale) for x, y in zip(qs[:-1], qs[1:], strict=True)]
+            return JointTrajectory.concat(parts)
+
+        segs: dict[str, JointTrajectory | None] = {"transit": None}
+        why = None
+        for route in self.routes(q_now, q_pre):
+            transit = chain(route, 1.0)
+            w = self.collides(transit, scene)
+            if w is None:
+                segs["transit"] = transit
+                break
+            why = why or w
+        if segs["transit"] is None:
+            return PlanFailure(f"transit: {why}", time.perf_counter() - t0)
+        segs["approach"] = chain([q_pre, *descend], cfg.slow)
+        segs["push"] = chain([descend[-1], *push], cfg.slow)
+        segs["lift"] = chain([push[-1], *rise_q], cfg.slow)
+        for name in ("approach", "push", "lift"):
+            w = self.collides(segs[name], scene, True, target)
+            if w:
+                return PlanFailure(f"{name}: {w}", time.perf_counter() - t0)
+        for route in self.routes(rise_q[-1], q_home):
+            home = chain(route, 1.0)
+            why = self.collides(home, scene, False, target)
+            if why is None:
+                segs["home"] = home
+                break
+        else:
+            return PlanFailure(f"home: {why}", time.perf_counter() - t0)
+        key = dict(pre=q_pre, start=descend[-1], end=push[-1], up=rise_q[-1])
+        plan = PickPlan(segs, key, time.perf_counter() - t0)
+        plan.ik_seconds, plan.ruckig_seconds = self._ik_s - ik0, self._ruckig_s - rk0
+        return plan
+
 
 def make_planner(
     workspace: Workspace,

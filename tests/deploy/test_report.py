@@ -115,11 +115,13 @@ def test_two_runs_of_one_level_sum(tmp_path):
 def test_markdown_table(two_levels):
     md = format_report(trial_report(list(two_levels)))
     lines = md.strip().splitlines()
-    assert lines[0] == "| Level | Attempts | Failed | Success rate | Objects grasped/total |"
-    assert lines[1] == "|---|---|---|---|---|"
-    assert lines[2] == "| 1 | 5 | 1 | 80.00% | 3/4 |"
-    assert lines[3] == "| mix | 4 | 2 | 50.00% | 2/6 |"
-    assert lines[4] == "| all | 9 | 3 | 66.67% | 5/10 |"
+    assert lines[0] == (
+        "| Level | Attempts | Failed | Success rate | Objects grasped/total | Nudges |"
+    )
+    assert lines[1] == "|---|---|---|---|---|---|"
+    assert lines[2] == "| 1 | 5 | 1 | 80.00% | 3/4 | 0 |"
+    assert lines[3] == "| mix | 4 | 2 | 50.00% | 2/6 | 0 |"
+    assert lines[4] == "| all | 9 | 3 | 66.67% | 5/10 | 0 |"
     assert len(lines) == 5
 
 

@@ -1,0 +1,136 @@
+"""The nudge (deploy.nudge): where no grasp of what the camera sees can be planned, the cup
+pushes an object and the loop looks again; nudges are logged but never counted as
+attempts."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import trimesh
+
+from deploy.nudge import NudgeConfig, nudge_targets, pushes
+from sim.errors import ConfigError
+
+CROP = np.array([[-0.4, -0.4, -0.01], [0.4, 0.4, 0.6]])
+
+
+def _slab(x0, x1, y0, y1, z0, z1, step=0.004):
+    """Points on the top and the sides of a box (what a camera above would see, and more)."""
+    xs, ys = np.arange(x0, x1 + 1e-9, step), np.arange(y0, y1 + 1e-9, step)
+    gx, gy = np.meshgrid(xs, ys, indexing="ij")
+    top = np.stack([gx.ravel(), gy.ravel(), np.full(gx.size, z1)], axis=1)
+    zs = np.arange(z0, z1 + 1e-9, step)
+    side = np.stack([np.full(len(zs), x0), np.full(len(zs), 0.5 * (y0 + y1)), zs], axis=1)
+    return np.concatenate([top, side])
+
+
+def test_a_plate_on_edge_is_pushed_across_its_thin_side_at_half_its_height():
+    plate = _slab(-0.05, 0.05, -0.006, 0.006, 0.0, 0.08)
+    out = pushes(plate, np.ones(len(plate), int), 1, 0.015, CROP)
+    assert out, "a free plate must have pushes"
+    first = out[0]
+    # across the 12 mm side (along y), not along its 10 cm length
+    assert abs(first.direction[1]) == pytest.approx(1.0, abs=1e-9)
+    assert first.start[2] == pytest.approx(0.04, abs=0.003)  # half of its 8 cm
+    assert first.start[2] == first.end[2]
+    # the cup starts clear behind the plate and ends past its centre
+    along = (first.start[:2] - [0.0, 0.0]) @ first.direction
+    assert along <= -(0.006 + 0.015 + 0.01) + 1e-6
+    assert (first.end[:2] @ first.direction) == pytest.approx(0.05, abs=1e-6)
+    assert len(out) <= NudgeConfig().tries
+
+
+def test_a_push_whose_descent_is_blocked_or_leaves_the_workspace_is_not_offered():
+    plate = _slab(-0.05, 0.05, -0.006, 0.006, 0.0, 0.08)
+    # a tall neighbour right behind the plate's -y side: the cup cannot go down there
+    wall = _slab(-0.05, 0.05, -0.05, -0.03, 0.0, 0.10)
+    pts = np.concatenate([plate, wall])
+    inst = np.r_[np.ones(len(plate), int), np.full(len(wall), 2)]
+    out = pushes(pts, inst, 1, 0.015, CROP, NudgeConfig(tries=8))
+    dirs = [tuple(np.round(p.direction, 6)) for p in out]
+    assert (0.0, 1.0) not in dirs  # starts at -y, where the neighbour stands
+    assert (0.0, -1.0) in dirs  # starts at +y: free
+    # near the workspace's edge, no stroke may leave it
+    shifted = plate + [0.37, 0.0, 0.0]
+    for p in pushes(shifted, np.ones(len(plate), int), 1, 0.015, CROP, NudgeConfig(tries=8)):
+        for e in (p.start, p.end):
+            assert np.all(e[:2] + 0.015 <= CROP[1, :2]) and np.all(e[:2] - 0.015 >= CROP[0, :2])
+        assert p.direction[0] <= 0.5  # not further towards +x
+
+
+def test_the_highest_object_is_nudged_first_and_never_twice():
+    low = _slab(0.0, 0.04, 0.0, 0.04, 0.0, 0.02)
+    high = _slab(0.10, 0.14, 0.0, 0.04, 0.0, 0.09)
+    pts = np.concatenate([low, high])
+    inst = np.r_[np.full(len(low), 3), np.full(len(high), 7)]
+    assert nudge_targets(pts, inst, {3, 7}, []) == [7, 3]
+    centre_high = high[:, :2].mean(axis=0)
+    assert nudge_targets(pts, inst, {3, 7}, [np.r_[centre_high, 0.0]]) == [3]
+
+
+def test_bad_nudge_settings_are_refused():
+    with pytest.raises(ConfigError, match="--nudges"):
+        NudgeConfig(budget=-1)
+    with pytest.raises(ConfigError, match="height"):
+        NudgeConfig(height=0.0)
+
+
+def test_a_push_is_planned_straight_along_the_table(twin):
+    from deploy.planning.planner import CollisionScene, PickPlan, Planner
+
+    planner = Planner(twin.kinematics, twin.limits, workspace=twin.workspace)
+    start, end = np.array([0.05, -0.06, 0.03]), np.array([0.05, 0.06, 0.03])
+    plan = planner.plan_push(
+        twin.joint_positions(), twin.home, start, end, CollisionScene(np.zeros((0, 3))), None
+    )
+    assert isinstance(plan, PickPlan), plan
+    assert list(plan.segments) == ["transit", "approach", "push", "lift", "home"]
+    tips = twin.kinematics.fk(plan.segments["push"].positions)
+    assert np.allclose(tips[0, :3, 3], start, atol=0.002)
+    assert np.allclose(tips[-1, :3, 3], end, atol=0.002)
+    assert np.abs(tips[:, 2, 3] - 0.03).max() < planner.cfg.line_tol + 1e-3  # level
+    assert np.abs(tips[:, 0, 3] - 0.05).max() < planner.cfg.line_tol + 1e-3  # on the line
+    assert np.all(tips[:, :3, 0] @ [0.0, 0.0, -1.0] > 0.99)  # the approach axis points down
+
+
+def test_a_plate_on_edge_is_toppled_then_picked_and_the_nudge_is_logged_apart(tmp_path):
+    """The run-end rule with the recovery: the twin's plate standing on its 14 mm edge has no
+    sealable spot a 15 mm cup can see, so the observation gives no grasp. Instead of ending
+    the run, the loop pushes it over (real contact physics), looks again and picks it flat.
+    The log holds the nudge and the pick; the report counts one attempt, one nudge."""
+    from deploy.log.replay import replay_log
+    from deploy.log.report import format_report, trial_report
+    from deploy.log.trial_log import TrialLogger
+    from deploy.pick import PickConfig, pick_all
+    from deploy.robot.twin import CalibrationError, SimFetch, TwinConfig
+
+    tw = SimFetch(TwinConfig(num_objects=0, depth_model="ideal", calibration=CalibrationError()))
+    try:
+        plate = trimesh.creation.box((0.10, 0.014, 0.08))
+        plate.apply_translation([0.05, 0.0, 0.04])
+        (pid,) = tw.add_parts([("plate", plate, True)])
+        # without nudges the run ends at once: nothing to grasp
+        res0 = pick_all(
+            tw, tw.cup, PickConfig(max_attempts=3, nudge=NudgeConfig(budget=0)), oracle=tw
+        )
+        assert not res0.attempts and res0.stopped == "no grasp" and res0.remaining == [pid]
+        res = pick_all(tw, tw.cup, PickConfig(max_attempts=3), oracle=tw)
+        assert len(res.nudges) == 1, res.stopped
+        n = res.nudges[0]
+        assert n.details["action"] == "nudge" and n.details["stuck"] == "no grasp"
+        assert n.object_id == pid and n.success and n.chosen == -1
+        assert res.cleared and len(res.attempts) == 1 and res.attempts[0].success
+        assert (n.index, res.attempts[0].index) == (0, 1)
+        log = tmp_path / "run.mcap"
+        with TrialLogger(log, {"level": "1", "num_objects": 1, "policy": "analytic"}) as lg:
+            for rec in sorted(res.nudges + res.attempts, key=lambda r: r.index):
+                lg.write(rec)
+    finally:
+        tw.close()
+    rep = trial_report(log)
+    row = rep["all"]
+    assert (row["attempts"], row["successes"], row["nudges"]) == (1, 1, 1)
+    assert row["success_rate"] == 1.0 and row["objects_grasped"] == 1
+    assert "| Nudges |" in format_report(rep).splitlines()[0]
+    rows = replay_log(log)["rows"]
+    assert [r.get("action") for r in rows] == ["nudge", None]
