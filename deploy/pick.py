@@ -1133,10 +1133,12 @@ def execute_pick(
     elif start_z is not None and oracle.object_z(object_id) - start_z < lift_check:
         reason = "object did not rise"
     else:
-        run("place")
+        placed = run("place")
         held = robot.vacuum_sealed()
         robot.set_vacuum(False)
-        if not held:
+        if not placed.completed:  # stopped short of the box: let go where it stands
+            reason = f"place: {placed.reason}"
+        elif not held:
             reason = "dropped on the way to the box"
         else:
             success = True

@@ -146,6 +146,12 @@ class TwinConfig:
     #: 960-ray model) or "reference" (sim.suction.reference, the finer lip model that judges
     #: the seal models on the testboard, so a trial's outcome uses neither of them)
     seal_model: str = "simsuction"
+    #: rad (m for the torso): an arm joint this far off its trajectory stops the motion,
+    #: as a joint trajectory controller's path constraint does ("path tolerance
+    #: violated"); None: never. Free moves track within 3 mrad here (a pick of 6 objects,
+    #: every physics step); a transit that strikes the pile was 0.35 rad off when the next
+    #: segment was refused, with 11 objects swept off the table (level 1, scene 1008)
+    path_tolerance: float | None = 0.05
 
     @property
     def bin(self) -> bool:
@@ -499,6 +505,16 @@ class SimFetch:
             self._step()
             if until is not None and until():
                 completed, reason = False, "stopped by the monitor"
+            tol = self.cfg.path_tolerance
+            if tol is not None:
+                off = np.abs(self.joint_positions() - q_all[k])
+                if off.max() > tol:
+                    j = int(np.argmax(off))
+                    completed = False
+                    reason = (
+                        f"path tolerance violated: {ARM_JOINTS[j]} {off[j]:.3f} off its "
+                        f"trajectory (tolerance {tol}); the arm struck something"
+                    )
             if k % self.cfg.record_every == 0 or k == n - 1 or not completed:
                 rec_t.append(self.sim_time - t0)
                 rec_q.append(self.joint_positions())

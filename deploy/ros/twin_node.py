@@ -69,7 +69,8 @@ log = logging.getLogger(__name__)
 
 STAMPS = ("sim", "wall")
 #: FollowJointTrajectory result codes (control_msgs/action/FollowJointTrajectory.Result)
-SUCCESSFUL, INVALID_GOAL, INVALID_JOINTS, GOAL_TOLERANCE_VIOLATED = 0, -1, -2, -5
+SUCCESSFUL, INVALID_GOAL, INVALID_JOINTS = 0, -1, -2
+PATH_TOLERANCE_VIOLATED, GOAL_TOLERANCE_VIOLATED = -4, -5
 
 
 @dataclass
@@ -501,6 +502,8 @@ class TwinNode:
                 job.finish("canceled", SUCCESSFUL, "canceled: the arm holds where it stopped")
             elif job.stop_reason:
                 job.finish("aborted", INVALID_GOAL, job.stop_reason)
+            elif res.reason.startswith("path tolerance violated"):  # it struck something
+                job.finish("aborted", PATH_TOLERANCE_VIOLATED, res.reason)
             else:  # refused before moving: a limit, or not starting at the current state
                 job.finish("aborted", INVALID_GOAL, res.reason)
             return

@@ -497,3 +497,45 @@ def test_a_tilted_grasp_backs_out_along_its_approach_before_it_rises():
         peak[retreat] = out.peak_strain
         tw.close()
     assert peak[0.008] < peak[0.0] - 0.02, peak
+
+
+def test_an_arm_that_strikes_something_stops_at_the_path_tolerance():
+    """The twin's controller stops a motion whose joints fall behind their trajectory by
+    more than ``TwinConfig.path_tolerance`` (as a joint trajectory controller's path
+    constraint does), instead of sweeping on through what it hit; without the tolerance
+    the same move "completes" with the arm jammed. Free motion beside the block completes."""
+    from deploy.planning.planner import make_planner
+    from deploy.robot.twin import CalibrationError, SimFetch, TwinConfig
+
+    out = {}
+    for tol in (0.05, None):
+        tw = SimFetch(
+            TwinConfig(
+                num_objects=0,
+                depth_model="ideal",
+                calibration=CalibrationError(),
+                path_tolerance=tol,
+            )
+        )
+        try:
+            block = trimesh.creation.box((0.12, 0.12, 0.30))
+            block.apply_translation([0.05, 0.0, 0.15])
+            tw.add_parts([("block", block, False)])  # taped down: it does not give way
+            planner = make_planner(tw.workspace, tw.cup, description=tw.description)
+            down = np.array([0.0, 0.0, -1.0])
+            q0 = tw.joint_positions()
+            free = planner.solve(np.array([0.05, 0.25, 0.10]), down, q0)
+            inside = planner.solve(np.array([0.05, 0.0, 0.10]), down, q0)
+            assert free is not None and inside is not None
+            ok = tw.execute(planner.segment(q0, free))
+            assert ok.completed, ok.reason
+            into = planner.segment(tw.joint_positions(), inside)
+            hit = tw.execute(into)
+            out[tol] = (hit, into, np.abs(tw.joint_positions() - inside).max())
+        finally:
+            tw.close()
+    hit, into, _ = out[0.05]
+    assert not hit.completed and "path tolerance violated" in hit.reason, hit.reason
+    assert hit.executed.times[-1] < into.duration
+    jammed, _, off = out[None]
+    assert jammed.completed and off > 0.05  # "done", yet far from where it was sent
