@@ -5,7 +5,8 @@ reverse, and by a fresh planner each).
 
 Targets: the analytic policy's ranked grasps of one observation of the twin (realistic
 camera) for each scene given, the first ``--per-scene`` of each; the scene seeds and levels
-fix them. Goal (issue 17): IK + ruckig <= 50 ms per grasp on 2 cores, history-free.
+fix them. Goal (issue 17): IK + ruckig <= 50 ms per grasp on 2 cores, history-free. Also the
+planned robot motion per pick (median seconds per segment), what the robot then runs.
 
 Run: .venv/bin/python benchmarks/bench_planning.py [--scenes 1:1000 2:1000] [--per-scene 24]
 """
@@ -94,6 +95,7 @@ def main() -> None:
     logging.disable(logging.WARNING)
     fresh_res, shared, reverse, full = [], [], [], []
     ik_rk, total, per_plan_calls = [], [], []
+    motion: dict[str, list[float]] = {}  # planned seconds of robot motion per segment
     rec_calls: list[tuple[int, bool]] = []
     for spec in args.scenes:
         level, seed = spec.split(":")
@@ -111,6 +113,11 @@ def main() -> None:
             rec_calls += rec.calls
             if isinstance(res, PickPlan):
                 ik_rk.append(res.ik_seconds + res.ruckig_seconds)
+                for name, seg in res.segments.items():
+                    motion.setdefault(name, []).append(seg.duration)
+                motion.setdefault("whole pick", []).append(
+                    sum(s.duration for s in res.segments.values())
+                )
         shared += [outcome(plan(one, robot, scene, t)) for t in ts]
         back = make_planner(robot.workspace, robot.cup)
         reverse += [outcome(plan(back, robot, scene, t)) for t in ts[::-1]][::-1]
@@ -128,6 +135,8 @@ def main() -> None:
         print(f"{'IK + ruckig per plannable grasp':<36} {1000 * statistics.median(ik_rk):>9.1f} ms")
     print(f"{'whole plan per grasp (all checks)':<36} {1000 * statistics.median(total):>9.1f} ms")
     print(f"{'IK solves per plan':<36} {statistics.median(per_plan_calls):>12.1f}")
+    for name, ds in motion.items():  # what the robot (or the twin's physics) then runs
+        print(f"{'  planned motion: ' + name:<36} {statistics.median(ds):>10.2f} s")
     if ok_iters:
         print(
             f"{'  converged: count, median iters':<36} {len(ok_iters):>5}, "

@@ -237,9 +237,11 @@ class FetchKinematics:
         max_step: float = 0.3,
         stall_window: int = 20,
         stall_gain: float = 0.9,
+        fixed: dict[int, float] | None = None,
     ) -> IKResult:
         """Joint positions putting the tip at ``position`` (world, m) with its +x axis along
         ``approach``; among the converged seeds, the solution closest to the first seed.
+        ``fixed``: joint index -> position those joints keep (their limits pinched there).
 
         A solve that has stalled is given up before ``max_iter``: when the best seed's
         error (position m + 0.1 x axis rad) is no lower than ``stall_gain`` times what it
@@ -249,10 +251,13 @@ class FetchKinematics:
         p = np.asarray(position, float)
         a = np.asarray(approach, float) / np.linalg.norm(approach)
         seeds = np.ascontiguousarray(np.atleast_2d(np.asarray(seeds, float)))
+        lo, hi = self.limits[:, 0].copy(), self.limits[:, 1].copy()
+        for k, v in (fixed or {}).items():  # a joint held where it is: its limits pinched
+            lo[k] = hi[k] = min(max(float(v), self.limits[k, 0]), self.limits[k, 1])
         q, done, pos_err, ang, it = dls_ik(
             seeds,
-            np.ascontiguousarray(self.limits[:, 0]),
-            np.ascontiguousarray(self.limits[:, 1]),
+            lo,
+            hi,
             p,
             a,
             *self._compiled,

@@ -63,6 +63,11 @@ class PlanConfig:
     #: the carry, tried in turn until the carried object clears the scene
     ik_seeds: int = 48
     seed: int = 0
+    #: straight segments (approach, retreat, lift, raise, push) keep the torso where it is
+    #: where the arm alone holds the line. The torso is the slowest joint (0.1 m/s on a
+    #: Fetch, a quarter of that on straight segments): letting the IK move it made a 10 cm
+    #: approach take 6 s and a lift 7-10 s (twin, level-2 scene 1003)
+    hold_torso: bool = True
     #: tip positions (table frame, m; cup pointing down) the arm may pass through where a
     #: direct joint-space move would hit the table, the pile or the robot's own body. From
     #: the rest pose beside the head, direct moves swept the upper arm through the head on
@@ -224,6 +229,8 @@ class Planner:
         self._ik_s = self._ruckig_s = 0.0  # time spent in IK and in ruckig, for PickPlan
         self._home = np.asarray(workspace.home, float) if workspace.home else None
         self._hubs: list[np.ndarray] | None = None  # solved on first use, from the config only
+        names = list(limits.names)
+        self._torso = names.index("torso_lift_joint") if "torso_lift_joint" in names else None
 
     # ------------------------------------------------------------------ pieces
     def fresh(self) -> None:
@@ -258,18 +265,25 @@ class Planner:
         return np.concatenate([np.array(s).reshape(-1, 8), self._random_seeds])
 
     def solve(
-        self, position, approach, *first, local: bool = False, free: bool = False
+        self,
+        position,
+        approach,
+        *first,
+        local: bool = False,
+        free: bool = False,
+        fixed: dict[int, float] | None = None,
     ) -> np.ndarray | None:
         """IK from the given seeds first; ``local``: only from them (stay on their branch,
         as a straight segment must). ``free``: the solution must not put the arm into
         itself or the robot's body; where the first one does, the seeds that converged
         are dropped and the rest solved again (up to :attr:`free_tries` times): the
-        solution nearest the rest pose holds the upper arm beside the head."""
+        solution nearest the rest pose holds the upper arm beside the head. ``fixed``:
+        joints held (:meth:`FetchKinematics.ik`)."""
         t = time.perf_counter()
         seeds = np.array(first, float).reshape(-1, 8) if local else self.seeds(*first)
         q = None
         for _ in range(self.free_tries if free else 1):
-            r = self.kin.ik(position, approach, seeds)
+            r = self.kin.ik(position, approach, seeds, fixed=fixed)
             if r.q is None or not free or self.config_free(r.q):
                 q = r.q
                 break
@@ -331,8 +345,18 @@ class Planner:
         return bool(dev.max() <= self.cfg.line_tol)
 
     def straight(self, q0, p0, p1, approach, depth: int = 2) -> list[np.ndarray] | None:
-        """Joint waypoints from q0 (at p0) to p1 keeping the tip on the line."""
-        q1 = self.solve(p1, approach, q0, local=True)
+        """Joint waypoints from q0 (at p0) to p1 keeping the tip on the line: with the
+        torso held where it is (:attr:`PlanConfig.hold_torso`) where the arm alone keeps
+        the line, else with the torso moving too."""
+        k = self._torso
+        if self.cfg.hold_torso and k is not None:
+            out = self._straight(q0, p0, p1, approach, depth, {k: float(q0[k])})
+            if out is not None:
+                return out
+        return self._straight(q0, p0, p1, approach, depth, None)
+
+    def _straight(self, q0, p0, p1, approach, depth, fixed) -> list[np.ndarray] | None:
+        q1 = self.solve(p1, approach, q0, local=True, fixed=fixed)
         if q1 is None:
             return None
         if self.line_ok(q0, q1, p0, p1):
@@ -340,10 +364,10 @@ class Planner:
         if depth == 0:
             return None
         mid = 0.5 * (p0 + p1)
-        a = self.straight(q0, p0, mid, approach, depth - 1)
+        a = self._straight(q0, p0, mid, approach, depth - 1, fixed)
         if a is None:
             return None
-        b = self.straight(a[-1], mid, p1, approach, depth - 1)
+        b = self._straight(a[-1], mid, p1, approach, depth - 1, fixed)
         return None if b is None else a + b
 
     def sphere_centres(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -475,7 +499,13 @@ class Planner:
         # via points above the pre-grasp keep the transit clear of the table and the pile
         vias = []
         for h in cfg.via_heights:
-            qv = self.solve(p_pre + np.array([0.0, 0.0, h]), a, q_pre, free=True)
+            # on the pre-grasp's branch first: a via on another branch swung the upper arm
+            # and wrist ~4 rad between the via and the pre-grasp (a 5 s leg of an 11 s
+            # transit, twin level-2 scene 1003)
+            p_via = p_pre + np.array([0.0, 0.0, h])
+            qv = self.solve(p_via, a, q_pre, local=True, free=True)
+            if qv is None:
+                qv = self.solve(p_via, a, q_pre, free=True)
             if qv is not None:
                 vias.append(qv)
         if not vias:

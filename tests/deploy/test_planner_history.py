@@ -64,3 +64,41 @@ def test_a_grasp_plans_the_same_after_any_history(targets, home):
     backward = [_key(_plan(shared, t, home)) for t in reversed(targets)][::-1]
     assert forward == fresh
     assert backward == fresh
+
+
+def test_straight_segments_hold_the_slow_torso_and_vias_keep_the_branch(targets, home):
+    """``PlanConfig.hold_torso``: the approach and the lift keep the torso where the
+    pre-grasp put it (the arm alone holds the line), which makes them several times
+    shorter than when the IK moves the 0.1 m/s torso; and the via above the pre-grasp is on
+    the pre-grasp's branch (no joint turns more than 1 rad between them)."""
+    from deploy.planning.planner import PickPlan, PlanConfig
+
+    cup = load_cup()
+    held = moved = 0.0
+    n = branch = 0
+    planner = make_planner(WS, cup)
+    for t in targets:
+        a = _plan(make_planner(WS, cup), t, home)
+        b = _plan(make_planner(WS, cup, PlanConfig(hold_torso=False)), t, home)
+        if not (isinstance(a, PickPlan) and isinstance(b, PickPlan)):
+            continue
+        n += 1
+        for name in ("approach", "lift"):
+            torso = a.segments[name].positions[:, 0]
+            assert np.ptp(torso) < 1e-6, (name, np.ptp(torso))
+        held += a.segments["approach"].duration + a.segments["lift"].duration
+        moved += b.segments["approach"].duration + b.segments["lift"].duration
+        # the transit's last leg, via -> pre-grasp (chained at rest), stays on one branch
+        tr = a.segments["transit"]
+        rest = np.nonzero(np.linalg.norm(tr.velocities, axis=1) < 1e-9)[0]
+        inner = rest[(rest > 0) & (rest < len(tr) - 1)]
+        assert len(inner), "a transit runs through its via point"
+        via = tr.positions[inner[-1]]
+        q_pre = a.key_q["pre"]
+        p_pre = planner.kin.fk(q_pre)[:3, 3]
+        up = planner.solve(p_pre + [0, 0, 0.15], t[1][:, 0], q_pre, local=True, free=True)
+        if up is not None:  # a via on the pre-grasp's branch exists: the transit uses it
+            branch += 1
+            assert np.abs(via - q_pre).max() < 1.0
+    assert n >= 3 and branch >= 3
+    assert held < 0.6 * moved, (held, moved)
