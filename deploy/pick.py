@@ -26,6 +26,7 @@ import numpy as np
 
 from deploy.nudge import NUDGE, NudgeConfig, is_nudge, nudge_targets, pushes
 from deploy.planning.planner import CollisionScene, PickPlan, PlanConfig, Planner, make_planner
+from deploy.robot.workspace import Workspace
 from deploy.types import (
     AttemptRecord,
     ExecResult,
@@ -792,7 +793,8 @@ def nudge(
     q_now, home = robot.joint_positions(), np.array(robot.workspace.home)
     plan, push, why = None, None, []
     for target in order:
-        for p in pushes(found.points, found.inst, target, cup.radius, robot.workspace.crop, ncfg):
+        area = robot.workspace.inside  # within the bin, where there is one
+        for p in pushes(found.points, found.inst, target, cup.radius, area, ncfg):
             res = planner.plan_push(q_now, home, p.start, p.end, scene, target, ncfg.rise)
             if isinstance(res, PickPlan):
                 plan, push = res, p
@@ -864,17 +866,35 @@ NUDGE_SEGMENTS = ("transit", "approach", "push", "lift", "home")
 def execute_nudge(
     robot: Robot, segments: dict[str, JointTrajectory], planner: Planner
 ) -> tuple[list[JointTrajectory], bool, str]:
-    """A planned push executed (the loop's and ``deploy replay --execute``'s): its
-    segments in order, the vacuum off; where one stops, home from wherever the arm is.
-    Returns (what each executed segment measured, whether all completed, what happened)."""
-    executed = []
-    for name in NUDGE_SEGMENTS:
-        ex = robot.execute(segments[name])
+    """A planned push executed (the loop's and ``deploy replay --execute``'s): transit and
+    descent as planned (where one stops: home from there); the push, which the pile may
+    resist (the controller stops an arm held back past its path tolerance); then up from
+    wherever the push left the cup to the planned rise's top, and home. Returns (what each
+    executed segment measured, whether the push ran to its end, what happened)."""
+    executed: list[JointTrajectory] = []
+
+    def go(traj: JointTrajectory) -> ExecResult:
+        ex = robot.execute(traj)
         executed.append(ex.executed)
+        return ex
+
+    def from_here(q: np.ndarray, scale: float = 1.0) -> ExecResult:
+        return go(planner.segment(robot.joint_positions(), np.asarray(q, float), scale))
+
+    home = segments["home"]
+    for name in ("transit", "approach"):
+        ex = go(segments[name])
         if not ex.completed:
-            back = planner.segment(robot.joint_positions(), np.array(robot.workspace.home))
-            executed.append(robot.execute(back).executed)
+            from_here(home.positions[-1])
             return executed, False, f"{name} stopped: {ex.reason}"
+    push = go(segments["push"])
+    # a push held back leaves the arm off its plan: the planned rise would be refused
+    from_here(segments["lift"].positions[-1], planner.cfg.slow)
+    if np.abs(robot.joint_positions() - home.positions[0]).max() > 0.01:
+        from_here(home.positions[0])
+    go(home)
+    if not push.completed:
+        return executed, False, f"push stopped: {push.reason}"
     return executed, True, "pushed"
 
 
@@ -909,6 +929,10 @@ class Ranked:
     no_grasp: dict[int, str] = field(default_factory=dict)
 
 
+#: an instance with this share of its points on the bin's walls is the bin
+BIN_WALL_SHARE = 0.6
+
+
 @dataclass
 class Fused:
     """An attempt's views as one scene in the table frame (what the geometry uses)."""
@@ -922,14 +946,22 @@ class Fused:
     held: dict[int, np.ndarray]  #: per target, its points (carried volume, weight)
 
 
-def fuse_looks(looks: list[Look], memory: LoopMemory, cfg: PickConfig) -> Fused:
-    """The targets and the shared geometry of ``looks`` (the loop's and replay's)."""
+def fuse_looks(
+    looks: list[Look], memory: LoopMemory, cfg: PickConfig, workspace: Workspace | None = None
+) -> Fused:
+    """The targets and the shared geometry of ``looks`` (the loop's and replay's). With a
+    ``workspace`` that has a bin, an instance mostly on the bin's walls
+    (:meth:`Workspace.on_bin_walls`: fragments of a wall or its rim the segmenter left) is
+    no target: in level-2 bins they took failed attempts ("no seal") and nudges."""
     points = np.concatenate([lk.pobs.points for lk in looks])
     inst = np.concatenate([lk.inst for lk in looks])
     rgbs = [lk.pobs.rgb for lk in looks]
     rgb = None if any(c is None for c in rgbs) else np.concatenate(rgbs)
     ids, counts = np.unique(inst[inst > 0], return_counts=True)
     visible = {int(i) for i, n in zip(ids, counts, strict=True) if n >= cfg.min_points}
+    if workspace is not None and workspace.bin and visible:
+        wall = workspace.on_bin_walls(points)
+        visible = {i for i in visible if wall[inst == i].mean() < BIN_WALL_SHARE}
     # failures, mapped onto this attempt's instances by where they happened
     failures = memory.failures_in(points, inst)
     n_fail: dict[int, int] = {}
@@ -1001,7 +1033,7 @@ def rank_and_plan(robot, cup, cfg, policy, planner, looks: list[Look], memory, t
     fallback layer where nothing plans."""
     from sim.grasp import Grasps
 
-    fused = fuse_looks(looks, memory, cfg)
+    fused = fuse_looks(looks, memory, cfg, robot.workspace)
     empty = Grasps.concat([])
     out = Ranked(
         fused.want or None,

@@ -68,6 +68,7 @@ def replay_log(path, execute: bool = False, top: int = 5) -> dict:
     twin = None
     planner = None
     crop = None
+    ws = None
     if "twin" in meta or (meta.get("run") or {}).get("twin"):
         from deploy.planning.planner import make_planner
 
@@ -110,7 +111,7 @@ def replay_log(path, execute: bool = False, top: int = 5) -> dict:
                 pobs = to_policy_observation(obs, labels, crop, planner)
                 looks.append(Look(obs, None, labels, pobs, instance_ids(pobs)))
             layer = pick_cfg.fallback_layer if rec.timings.get("layer") == 1 else pick_cfg.layer
-            fused = fuse_looks(looks, memory, pick_cfg)
+            fused = fuse_looks(looks, memory, pick_cfg, ws)
             grasps, _, _, _ = rank_views(looks, fused, policy, cup, pick_cfg, layer)
             row["views"] = len(looks)
             row["same_ranking"] = same_top(

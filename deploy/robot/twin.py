@@ -233,6 +233,16 @@ class SimFetch:
             table_half=cfg.table_half,
             drop_xyz=cfg.drop_xyz,
             home=tuple(float(x) for x in self.home),
+            bin=()
+            if self.bin_spec is None
+            else (
+                0.0,
+                0.0,
+                self.bin_spec["inner_x"],
+                self.bin_spec["inner_y"],
+                self.bin_spec["height"],
+                self.bin_spec["wall"],
+            ),
         )
         #: TwinOracle labels of the scene (the SAPIEN scene is ``sapien_scene``)
         self.level, self.scene = str(cfg.level), f"seed {cfg.seed}"

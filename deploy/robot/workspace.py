@@ -39,6 +39,42 @@ class Workspace:
     drop_xyz: tuple[float, float, float] = (-0.25, -0.58, 0.25)  #: release point over the box
     #: the arm's rest pose (torso + arm joints): beside the table, out of the camera's view
     home: tuple[float, ...] = ()
+    #: a bin the objects lie in, as centre x, y, inner size x, y, wall height and wall
+    #: thickness (m, table frame, on the table top); () for none. Its walls are not targets
+    #: and a nudge pushes within it (deploy.pick, deploy.nudge)
+    bin: tuple[float, ...] = ()
+
+    def __post_init__(self):
+        if self.bin and len(self.bin) != 6:
+            raise WorkspaceError(
+                f"bin {list(self.bin)}: give [centre x, centre y, inner x, inner y, height, "
+                "wall] in m, or [] for no bin"
+            )
+        if self.bin and not all(v > 0 for v in self.bin[2:]):
+            raise WorkspaceError(f"bin {list(self.bin)}: its sizes must be > 0")
+
+    @property
+    def inside(self) -> np.ndarray:
+        """(2, 3) where objects lie: the bin's inside, or the crop box without a bin."""
+        if not self.bin:
+            return self.crop
+        cx, cy, ix, iy, h, _ = self.bin
+        return np.array([[cx - ix / 2, cy - iy / 2, -0.01], [cx + ix / 2, cy + iy / 2, h]])
+
+    def on_bin_walls(self, points: np.ndarray, margin: float = 0.012) -> np.ndarray:
+        """(N,) bool: points within ``margin`` of the bin's walls (none without a bin)."""
+        p = np.asarray(points, float).reshape(-1, 3)
+        if not self.bin:
+            return np.zeros(len(p), bool)
+        cx, cy, ix, iy, h, wall = self.bin
+        dx, dy = np.abs(p[:, 0] - cx), np.abs(p[:, 1] - cy)
+        in_x = (
+            (dx > ix / 2 - margin) & (dx < ix / 2 + wall + margin) & (dy < iy / 2 + wall + margin)
+        )
+        in_y = (
+            (dy > iy / 2 - margin) & (dy < iy / 2 + wall + margin) & (dx < ix / 2 + wall + margin)
+        )
+        return (in_x | in_y) & (p[:, 2] < h + margin)
 
     @property
     def base_pose(self) -> np.ndarray:
@@ -66,6 +102,8 @@ class Workspace:
                 f"{source}: unknown keys {unknown}; known keys are {sorted(known)}"
             )
         sizes = dict(base_xyz=3, base_quat_wxyz=4, drop_xyz=3)
+        if data.get("bin"):
+            sizes["bin"] = 6
         values: dict[str, Any] = {}
         for key, value in data.items():
             try:

@@ -134,3 +134,29 @@ def test_a_plate_on_edge_is_toppled_then_picked_and_the_nudge_is_logged_apart(tm
     assert "| Nudges |" in format_report(rep).splitlines()[0]
     rows = replay_log(log)["rows"]
     assert [r.get("action") for r in rows] == ["nudge", None]
+
+
+def test_instances_on_the_bin_walls_are_no_targets():
+    """Fragments of a bin's wall the segmenter leaves are not objects: in level-2 bins they
+    took failed attempts and nudges. An object leaning on the wall stays a target."""
+    from types import SimpleNamespace
+
+    from deploy.pick import Look, LoopMemory, PickConfig, fuse_looks
+    from deploy.robot.workspace import Workspace, WorkspaceError
+
+    ws = Workspace(bin=(0.0, 0.0, 0.40, 0.40, 0.12, 0.01))
+    wall = _slab(-0.205, -0.201, 0.05, 0.15, 0.0, 0.11, step=0.003)  # the near wall's face
+    box = _slab(-0.19, -0.13, 0.05, 0.11, 0.0, 0.05)  # a box against that wall
+    free = _slab(0.0, 0.05, 0.0, 0.05, 0.0, 0.04)
+    pts = np.concatenate([wall, box, free])
+    inst = np.r_[np.full(len(wall), 1), np.full(len(box), 2), np.full(len(free), 3)]
+    look = Look(None, None, None, SimpleNamespace(points=pts, rgb=None), inst)
+    cfg = PickConfig(min_points=10)
+    assert fuse_looks([look], LoopMemory(), cfg, ws).want == {2, 3}
+    assert fuse_looks([look], LoopMemory(), cfg, Workspace()).want == {1, 2, 3}  # no bin
+    assert np.allclose(ws.inside[:, :2], [[-0.2, -0.2], [0.2, 0.2]])
+    with pytest.raises(WorkspaceError, match="bin"):
+        Workspace(bin=(0.0, 0.0, 0.4))
+    with pytest.raises(WorkspaceError, match="bin"):
+        Workspace.from_dict({"bin": [0, 0, 0.4, 0.4, 0.12]})
+    assert Workspace.from_dict({"bin": []}).bin == ()
