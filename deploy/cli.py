@@ -259,7 +259,7 @@ def run_picks(
             "(0, 1], or 0 to never set an object down"
         )
     view_cfg = ViewConfig(mode=views)  # a bad --views is refused before anything is built
-    nudge_cfg = NudgeConfig(budget=nudges)  # and so is a bad --nudges
+    nudge_cfg = NudgeConfig(in_a_row=nudges)  # and so is a bad --nudges
     seg_cfg = SegmenterConfig(segmenter or default_segmenter_name(weights), weights=weights)
     robot_kind, robot_choice = choose_robot(robot_kind, ros_config)
     if robot_kind == "ros2" and seg_cfg.name == "sim":
@@ -526,8 +526,9 @@ def _pick_command(search: bool, as_json: bool, verbose: bool, **opts) -> None:
 
 
 _NUDGES_HELP = (
-    "Pushes per run where an observation gives no plannable grasp: the cup pushes the "
-    "highest object without a grasp and the loop looks again (0: end the run there)."
+    "Where an observation gives no plannable grasp, the cup pushes the highest object "
+    "without a grasp and the loop looks again: at most this many times in a row without a "
+    "successful pick (0: never; the run ends there)."
 )
 _VIEWS_HELP = (
     "Head views per attempt: single | fallback (the default: two more head poses when the "

@@ -43,7 +43,11 @@ def is_nudge(details: dict | None) -> bool:
 class NudgeConfig:
     """When and how the loop pushes an object (``deploy pick-all --nudges``)."""
 
-    budget: int = 3  #: nudges per run (0: never; the run ends at the first dead end)
+    #: nudges in a row without a successful pick between them (0: never; the run then
+    #: ends at the first dead end). In the twin's level-2 bins (5 scenes, code 8eb2c0c,
+    #: at most 10 a run) the picks grew with every nudge allowed: 49 objects with none, 54
+    #: with 3, 67 with 10, so a run keeps pushing while pushes keep freeing objects
+    in_a_row: int = 3
     #: the cup's tip pushes at this share of the object's observed height above its lowest
     #: observed point (low enough to topple a plate on edge, high enough to miss what it
     #: lies on)
@@ -59,8 +63,8 @@ class NudgeConfig:
     rise: float = 0.10  #: m above the push's ends where the descent starts and the rise ends
 
     def __post_init__(self):
-        if self.budget < 0:
-            raise ConfigError(f"--nudges {self.budget}: must be 0 (never) or more")
+        if self.in_a_row < 0:
+            raise ConfigError(f"--nudges {self.in_a_row}: must be 0 (never) or more")
         if not 0.0 < self.height <= 1.0:
             raise ConfigError(
                 f"nudge height {self.height}: a share of the object's height in (0, 1]"

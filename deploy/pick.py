@@ -97,7 +97,8 @@ class PickConfig:
     #: None: keep trying until the attempts run out
     give_up_after: int | None = 2
     #: where an observation gives no plannable grasp: push an object it sees and look
-    #: again, this many times per run, instead of ending the run (:mod:`deploy.nudge`)
+    #: again instead of ending the run, up to ``in_a_row`` times between successful picks
+    #: (:mod:`deploy.nudge`)
     nudge: NudgeConfig = field(default_factory=NudgeConfig)
 
     def __post_init__(self):
@@ -241,6 +242,7 @@ class LoopMemory:
     #: world points of each nudge so far: the pushed object's centre and the push's end
     nudged: list[np.ndarray] = field(default_factory=list)
     nudges: int = 0  #: nudges made in the run
+    nudges_in_a_row: int = 0  #: nudges since the last successful pick
 
     def failures_in(self, points: np.ndarray, instance: np.ndarray, radius: float = 0.02):
         """The failures as (this frame's instance id, spot): the instance whose observed
@@ -319,6 +321,7 @@ def pick_all(
         attempts.append(rec)
         if rec.success:
             memory.picked_targets += int(memory.on_target)
+            memory.nudges_in_a_row = 0
         elif rec.chosen >= 0:  # remember where it failed: the next attempts try elsewhere
             memory.failures.append((rec.candidate_positions[rec.chosen].copy(), rec.object_id))
             n_failed = sum(1 for _, oid in memory.failures if oid == rec.object_id)
@@ -779,12 +782,13 @@ def nudge(
     stuck: AttemptRecord,
 ) -> AttemptRecord:
     """Where attempt ``stuck`` found nothing to plan: push one of the objects it saw
-    (:mod:`deploy.nudge`) while the run's nudge budget lasts. Returns the nudge's record
+    (:mod:`deploy.nudge`) unless the last ``in_a_row`` records were nudges already (a
+    successful pick starts the count again). Returns the nudge's record
     (``details["action"] == "nudge"``), or ``stuck`` with ``details["nudge"]`` saying why
     none was made."""
     ncfg = cfg.nudge
-    if memory.nudges >= ncfg.budget:
-        stuck.details["nudge"] = f"none: the run's {ncfg.budget} nudge(s) are used up"
+    if memory.nudges_in_a_row >= ncfg.in_a_row:
+        stuck.details["nudge"] = f"none: {ncfg.in_a_row} nudge(s) in a row freed nothing"
         return stuck
     t = time.perf_counter()
     candidates = set(found.no_grasp) | set(found.unplannable)
@@ -812,6 +816,7 @@ def nudge(
         )
         return stuck
     memory.nudges += 1
+    memory.nudges_in_a_row += 1
     memory.nudged += [push.centre.copy(), push.end.copy()]
     oid = _credit(oracle, looks, push.target)
     t = time.perf_counter()

@@ -70,7 +70,7 @@ def test_the_highest_object_is_nudged_first_and_never_twice():
 
 def test_bad_nudge_settings_are_refused():
     with pytest.raises(ConfigError, match="--nudges"):
-        NudgeConfig(budget=-1)
+        NudgeConfig(in_a_row=-1)
     with pytest.raises(ConfigError, match="height"):
         NudgeConfig(height=0.0)
 
@@ -111,7 +111,7 @@ def test_a_plate_on_edge_is_toppled_then_picked_and_the_nudge_is_logged_apart(tm
         (pid,) = tw.add_parts([("plate", plate, True)])
         # without nudges the run ends at once: nothing to grasp
         res0 = pick_all(
-            tw, tw.cup, PickConfig(max_attempts=3, nudge=NudgeConfig(budget=0)), oracle=tw
+            tw, tw.cup, PickConfig(max_attempts=3, nudge=NudgeConfig(in_a_row=0)), oracle=tw
         )
         assert not res0.attempts and res0.stopped == "no grasp" and res0.remaining == [pid]
         res = pick_all(tw, tw.cup, PickConfig(max_attempts=3), oracle=tw)
