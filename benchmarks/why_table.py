@@ -11,7 +11,8 @@ itself, whose planned duration is "motion (robot time)").
 Objects left are counted by reason class (``left`` of ``deploy pick-all --json``: given up
 after failed attempts, unplannable with the planner's first reason, attempt budget, never
 a target); summaries written before that field existed count their left objects as
-"not recorded". Where the summaries have them (twin runs since 2026-12-22): for the
+"not recorded". The nudges of the runs and the objects knocked off the table are counted
+where the summaries have them. Where the summaries have them (twin runs since 2026-12-22): for the
 objects left, how many could be sealed as they lay on their exact mesh
 (``left_sealable``, :func:`sim.annotate.sealable_spots`) and how many the last frame
 showed; for the failed attempts, the medians of the held object's true mass, its weight
@@ -47,7 +48,8 @@ def main() -> None:
         fails, left, sealable, seen = Counter(), Counter(), Counter(), Counter()
         physics: dict[str, list[tuple[float, float, float]]] = {}
         times: dict[str, list[float]] = {}
-        scenes = attempts = picked = objects = 0
+        scenes = attempts = picked = objects = nudges = 0
+        off_table = 0  # objects neither picked nor left on the table (twin, since nudges)
         for f in sorted(level_dir.glob("scene*.mcap.json")):
             if not Path(str(f)[: -len(".json")] + ".done").is_file():
                 continue  # unfinished
@@ -56,6 +58,8 @@ def main() -> None:
             attempts += r["attempts"]
             picked += r["objects_picked"]
             objects += r["scene"]["objects"] or 0
+            nudges += len(r.get("nudges", []))
+            off_table += len(r.get("knocked_off", []))
             fails.update(a["reason"] for a in r["per_attempt"] if not a["success"])
             for a in r["per_attempt"]:
                 truth, lift = a.get("truth") or {}, a.get("lift") or {}
@@ -90,7 +94,8 @@ def main() -> None:
             continue
         print(
             f"\n## {level_dir.name}: {scenes} scenes, {attempts} attempts, "
-            f"{picked} / {objects} objects picked"
+            f"{picked} / {objects} objects picked, {nudges} nudges, "
+            f"{off_table} objects off the table unpicked"
         )
         print("\n| failed attempts: reason | count |\n| --- | ---: |")
         for k, v in fails.most_common():

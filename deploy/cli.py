@@ -433,6 +433,7 @@ def run_picks(
         left={str(k): v for k, v in res.left.items()},
         left_sealable={str(k): v for k, v in res.left_sealable.items()},
         left_seen=res.left_seen,
+        knocked_off=res.knocked_off,
         stopped=res.stopped,
         prompt=prompt,
         search=search,

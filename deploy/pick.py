@@ -168,6 +168,8 @@ class RunResult:
     left_seen: list[int] = field(default_factory=list)
     #: the nudges the run made (:mod:`deploy.nudge`), in order: not pick attempts
     nudges: list[AttemptRecord] = field(default_factory=list)
+    #: twin: objects that left the table (struck, pushed or dropped off it) without a pick
+    knocked_off: list[int] = field(default_factory=list)
 
     @property
     def successes(self) -> int:
@@ -335,12 +337,15 @@ def pick_all(
     remaining: list[int] = []
     sealable: dict[int, int] = {}
     seen: list[int] = []
+    gone: list[int] = []
     if oracle is not None:
         from sim.annotate import sealable_spots
 
         targets = _true_targets(oracle, cfg.prompt)
         remaining = [o for o in oracle.on_table() if o in targets]
         cleared = not remaining
+        picked = {a.object_id for a in attempts if a.success}
+        gone = sorted(o for o in targets if o not in remaining and o not in picked)
         if remaining:
             sealable = sealable_spots(oracle.geometry(), cup, remaining)
             truth = oracle.truth_masks()
@@ -359,6 +364,7 @@ def pick_all(
         sealable,
         seen,
         nudges,
+        gone,
     )
 
 
@@ -872,7 +878,8 @@ def execute_nudge(
     robot: Robot, segments: dict[str, JointTrajectory], planner: Planner
 ) -> tuple[list[JointTrajectory], bool, str]:
     """A planned push executed (the loop's and ``deploy replay --execute``'s): transit and
-    descent as planned (where one stops: home from there); the push, which the pile may
+    descent as planned (a stopped transit holds there; a stopped descent backs out:
+    :func:`back_out`); the push, which the pile may
     resist (the controller stops an arm held back past its path tolerance); then up from
     wherever the push left the cup to the planned rise's top, and home. Returns (what each
     executed segment measured, whether the push ran to its end, what happened)."""
@@ -887,11 +894,14 @@ def execute_nudge(
         return go(planner.segment(robot.joint_positions(), np.asarray(q, float), scale))
 
     home = segments["home"]
-    for name in ("transit", "approach"):
-        ex = go(segments[name])
-        if not ex.completed:
-            from_here(home.positions[-1])
-            return executed, False, f"{name} stopped: {ex.reason}"
+    ex = go(segments["transit"])
+    if not ex.completed:
+        executed.append(retreat_to_start(robot, planner, segments["transit"]))
+        return executed, False, f"transit stopped: {ex.reason}"
+    ex = go(segments["approach"])
+    if not ex.completed:
+        executed.extend(back_out(robot, planner, segments))
+        return executed, False, f"approach stopped: {ex.reason}"
     push = go(segments["push"])
     # a push held back leaves the arm off its plan: the planned rise would be refused
     from_here(segments["lift"].positions[-1], planner.cfg.slow)
@@ -1140,15 +1150,15 @@ def execute_pick(
         return s is not None and slip_strain is not None and s > slip_strain
 
     ex = run("transit")
-    if not ex.completed:
+    if not ex.completed:  # struck something on the way (or refused): back where it began
+        executed.append(retreat_to_start(robot, planner, segments["transit"]))
         return PickOutcome(executed, False, f"transit: {ex.reason}")
     success, reason = False, "ok"
     robot.set_vacuum(True)
     ex = run("approach")
     if not ex.completed:  # refused or stopped: say so, not "no seal"
         robot.set_vacuum(False)
-        back = planner.segment(robot.joint_positions(), np.array(robot.workspace.home))
-        executed.append(robot.execute(back).executed)
+        executed.extend(back_out(robot, planner, segments))  # not left hiding the pile
         return PickOutcome(executed, False, f"approach: {ex.reason}")
     if not robot.vacuum_sealed():
         robot.wait(0.3)  # let the vacuum build up on the surface
@@ -1183,6 +1193,34 @@ def execute_pick(
     back = planner.segment(robot.joint_positions(), np.array(robot.workspace.home))
     executed.append(robot.execute(back).executed)
     return PickOutcome(executed, success, reason, peak[0])
+
+
+def retreat_to_start(robot: Robot, planner: Planner, transit: JointTrajectory) -> JointTrajectory:
+    """After a transit stopped (it struck something, or was refused): straight back in
+    joint space to where it began, away from what it hit, so that the arm does not stay
+    over the pile hiding it from the camera. Returns what the move measured."""
+    q = robot.joint_positions()
+    if np.abs(q - transit.positions[0]).max() < 1e-3:
+        return empty_trajectory(robot.joint_names)  # refused before it moved
+    return robot.execute(planner.segment(q, transit.positions[0])).executed
+
+
+def back_out(
+    robot: Robot, planner: Planner, segments: dict[str, JointTrajectory]
+) -> list[JointTrajectory]:
+    """After an approach (a pick's or a push's descent) stopped in the pile: back to its
+    start (the pre-grasp, up the approach line), then the planned transit retraced, to
+    where the arm began, instead of a direct move home that nobody checked (it swept
+    through the pile). Returns what each move measured; where one stops, the arm holds."""
+    out = []
+    back = planner.segment(
+        robot.joint_positions(), segments["approach"].positions[0], planner.cfg.slow
+    )
+    ex = robot.execute(back)
+    out.append(ex.executed)
+    if ex.completed:
+        out.append(robot.execute(segments["transit"].reversed()).executed)
+    return out
 
 
 def _not_moved(reason: str, timings: dict, base: dict) -> AttemptRecord:

@@ -57,6 +57,18 @@ class JointTrajectory:
     def __len__(self) -> int:
         return len(self.times)
 
+    def reversed(self) -> JointTrajectory:
+        """The same path run backwards in the same time (a planned move retraced: it
+        clears what the forward one was checked against)."""
+        t = self.duration - self.times[::-1]
+        return JointTrajectory(
+            list(self.joint_names),
+            t,
+            self.positions[::-1].copy(),
+            -self.velocities[::-1],
+            self.accelerations[::-1].copy(),
+        )
+
     @classmethod
     def concat(cls, parts: list[JointTrajectory]) -> JointTrajectory:
         """Segments one after the other in time (same joints, in the same order).

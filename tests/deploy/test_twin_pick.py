@@ -539,3 +539,43 @@ def test_an_arm_that_strikes_something_stops_at_the_path_tolerance():
     assert hit.executed.times[-1] < into.duration
     jammed, _, off = out[None]
     assert jammed.completed and off > 0.05  # "done", yet far from where it was sent
+
+
+def test_an_approach_stopped_in_the_pile_backs_out_the_way_it_came():
+    """An approach held back (here by a 1 cm bar taped 3 cm above the grasped box: the cup
+    meets it, cannot seal on it, and the path tolerance stops the arm) backs out up the approach line and
+    retraces the planned transit to where the arm began, instead of a direct, unchecked
+    move home from inside the pile."""
+    from deploy.pick import execute_pick
+    from deploy.planning.planner import make_planner
+    from deploy.robot.twin import CalibrationError, SimFetch, TwinConfig
+
+    tw = SimFetch(TwinConfig(num_objects=0, depth_model="ideal", calibration=CalibrationError()))
+    try:
+        box = trimesh.creation.box((0.06, 0.06, 0.04))
+        box.apply_translation([0.05, 0.0, 0.02])
+        bar = trimesh.creation.box((0.12, 0.01, 0.03))
+        bar.apply_translation([0.05, 0.0, 0.085])
+        bid, _ = tw.add_parts([("box", box, True), ("bar", bar, False)])
+        g = Grasps([bid], [[0.05, 0.0, 0.04]], frame_from_approach(np.array([[0.0, 0.0, -1.0]])))
+        planner = make_planner(tw.workspace, tw.cup, description=tw.description)
+        plan, _, why = plan_first(
+            planner,
+            tw.joint_positions(),
+            tw.home,
+            g,
+            CollisionScene(np.zeros((0, 3))),  # the bar unseen: planned through it
+            np.array(tw.cfg.drop_xyz),
+            5,
+        )
+        assert plan is not None, why
+        start = plan.segments["transit"].positions[0]
+        out = execute_pick(tw, plan.segments, planner, 0.05, tw, bid, None)
+        assert not out.success and out.reason.startswith("approach: path tolerance"), out.reason
+        assert np.abs(tw.joint_positions() - start).max() < 0.05
+        assert len(out.executed) == 4  # transit, approach, back up, transit retraced
+        tips = tw.kinematics.fk(out.executed[2].positions)[:, :3, 3]  # back up the line
+        assert np.abs(tips[:, :2] - [0.05, 0.0]).max() < 0.01
+        assert tips[-1, 2] > 0.13
+    finally:
+        tw.close()
