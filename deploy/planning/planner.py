@@ -335,6 +335,24 @@ class Planner:
             p[i], v[i], a[i] = traj.at_time(float(t))
         return JointTrajectory(list(lim.names), ts, p, v, a)
 
+    def chain(self, qs, scale: float = 1.0) -> JointTrajectory:
+        """Rest-to-rest segments through the joint waypoints ``qs``, as one trajectory."""
+        parts = [self.segment(x, y, scale) for x, y in zip(qs[:-1], qs[1:], strict=True)]
+        return JointTrajectory.concat(parts)
+
+    def first_clear(self, routes, check, scale: float = 1.0):
+        """(the chained motion of the first of ``routes`` (joint waypoint lists) that
+        ``check`` passes (returns None), None); (None, the first route's reason) where
+        none does: the direct route's reason is the one reported."""
+        why = None
+        for route in routes:
+            traj = self.chain(route, scale)
+            w = check(traj)
+            if w is None:
+                return traj, None
+            why = why or w
+        return None, why
+
     def line_ok(self, q0: np.ndarray, q1: np.ndarray, p0: np.ndarray, p1: np.ndarray) -> bool:
         """The tip stays within line_tol of the segment p0 -> p1 when joints interpolate."""
         s = np.linspace(0, 1, 9)[:, None]
@@ -544,14 +562,10 @@ class Planner:
             return PlanFailure("drop point unreachable", time.perf_counter() - t0)
         p_top = self.kin.fk(lift[-1])[:3, 3]
 
-        def chain(qs, scale):
-            parts = [self.segment(x, y, scale) for x, y in zip(qs[:-1], qs[1:], strict=True)]
-            return JointTrajectory.concat(parts)
-
         segs = {
             "transit": None,
-            "approach": chain([q_pre, *approach], cfg.slow),
-            "lift": chain([approach[-1], *back, *lift], cfg.slow),
+            "approach": self.chain([q_pre, *approach], cfg.slow),
+            "lift": self.chain([approach[-1], *back, *lift], cfg.slow),
             "place": None,
             "home": None,
         }
@@ -561,15 +575,9 @@ class Planner:
             held_local = (held_volume(held) - t_c[:3, 3]) @ t_c[:3, :3]
         # near the contact the cup and tool touch the target by design
         near = (p, 0.03)
-        why = None
         # the first via point whose transit is clear, direct or through a hub
-        for route in (r + [q_pre] for q_via in vias for r in self.routes(q_now, q_via)):
-            transit = chain(route, 1.0)
-            w = self.collides(transit, scene)
-            if w is None:
-                segs["transit"] = transit
-                break
-            why = why or w  # the direct route's reason is the one reported
+        routes = (r + [q_pre] for q_via in vias for r in self.routes(q_now, q_via))
+        segs["transit"], why = self.first_clear(routes, lambda tr: self.collides(tr, scene))
         if segs["transit"] is None:
             return PlanFailure(f"transit: {why}", time.perf_counter() - t0)
         for name, excl, skip in (
@@ -588,12 +596,12 @@ class Planner:
                     continue
             top = r[-1] if r else lift[-1]
             for route in self.routes(top, q_drop):  # direct, then through a hub
-                carry = chain(route, cfg.carry)
+                carry = self.chain(route, cfg.carry)
                 w = self.collides(carry, scene, False, target) or self.carried_hits(
                     carry, held_local, scene, target
                 )
                 if w is None:
-                    up_seg = [chain([lift[-1], *r], cfg.slow)] if r else []
+                    up_seg = [self.chain([lift[-1], *r], cfg.slow)] if r else []
                     segs["place"] = JointTrajectory.concat([*up_seg, carry])
                     break
                 why = why or w  # the lowest raise's direct route is the reason reported
@@ -603,13 +611,9 @@ class Planner:
         if segs["place"] is None:
             return PlanFailure(f"place: {why}", time.perf_counter() - t0)
         # back home from the drop point: checked like the rest (it passes the head)
-        for route in self.routes(q_drop, q_home):
-            home = chain(route, 1.0)
-            why = self.collides(home, None)
-            if why is None:
-                segs["home"] = home
-                break
-        else:
+        routes = self.routes(q_drop, q_home)
+        segs["home"], why = self.first_clear(routes, lambda tr: self.collides(tr, None))
+        if segs["home"] is None:
             return PlanFailure(f"home: {why}", time.perf_counter() - t0)
         key = dict(pre=q_pre, contact=approach[-1], lift=lift[-1], drop=q_drop)
         return PickPlan(segs, key, time.perf_counter() - t0)
@@ -651,35 +655,22 @@ class Planner:
         if rise_q is None:
             return PlanFailure("straight rise after the push unreachable", 0.0)
 
-        def chain(qs, scale):
-            parts = [self.segment(x, y, scale) for x, y in zip(qs[:-1], qs[1:], strict=True)]
-            return JointTrajectory.concat(parts)
-
-        segs: dict[str, JointTrajectory | None] = {"transit": None}
-        why = None
-        for route in self.routes(q_now, q_pre):
-            transit = chain(route, 1.0)
-            w = self.collides(transit, scene)
-            if w is None:
-                segs["transit"] = transit
-                break
-            why = why or w
+        segs: dict[str, JointTrajectory | None] = {}
+        routes = self.routes(q_now, q_pre)
+        segs["transit"], why = self.first_clear(routes, lambda tr: self.collides(tr, scene))
         if segs["transit"] is None:
             return PlanFailure(f"transit: {why}", time.perf_counter() - t0)
-        segs["approach"] = chain([q_pre, *descend], cfg.slow)
-        segs["push"] = chain([descend[-1], *push], cfg.slow)
-        segs["lift"] = chain([push[-1], *rise_q], cfg.slow)
+        segs["approach"] = self.chain([q_pre, *descend], cfg.slow)
+        segs["push"] = self.chain([descend[-1], *push], cfg.slow)
+        segs["lift"] = self.chain([push[-1], *rise_q], cfg.slow)
         for name in ("approach", "push", "lift"):
             w = self.collides(segs[name], scene, True, target)
             if w:
                 return PlanFailure(f"{name}: {w}", time.perf_counter() - t0)
-        for route in self.routes(rise_q[-1], q_home):
-            home = chain(route, 1.0)
-            why = self.collides(home, scene, False, target)
-            if why is None:
-                segs["home"] = home
-                break
-        else:
+        segs["home"], why = self.first_clear(
+            self.routes(rise_q[-1], q_home), lambda tr: self.collides(tr, scene, False, target)
+        )
+        if segs["home"] is None:
             return PlanFailure(f"home: {why}", time.perf_counter() - t0)
         key = dict(pre=q_pre, start=descend[-1], end=push[-1], up=rise_q[-1])
         plan = PickPlan(segs, key, time.perf_counter() - t0)
