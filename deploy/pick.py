@@ -310,8 +310,10 @@ def pick_all(
                 stopped_reason = f"gave up on {len(given_up)} object(s) after failed attempts"
             break
         if rec.planned is None:  # nothing moved: not an attempt; no visible target is reachable
-            log.warning("stopping: %s", rec.reason)
-            stopped_reason = rec.reason
+            stopped_reason = rec.reason + (
+                f"; nudge {rec.details['nudge']}" if "nudge" in rec.details else ""
+            )
+            log.warning("stopping: %s", stopped_reason)
             unplannable = rec.details.get("unplannable", {})
             no_grasp = rec.details.get("no_grasp", {})
             break
@@ -793,6 +795,8 @@ def nudge(
     (``details["action"] == "nudge"``), or ``stuck`` with ``details["nudge"]`` saying why
     none was made."""
     ncfg = cfg.nudge
+    if ncfg.in_a_row == 0:  # nudges off: the run ends here, as it did before them
+        return stuck
     if memory.nudges_in_a_row >= ncfg.in_a_row:
         stuck.details["nudge"] = f"none: {ncfg.in_a_row} nudge(s) in a row freed nothing"
         return stuck

@@ -51,6 +51,13 @@ class PlanConfig:
     #: the cup, so there the gain is small (peak strain 0.19 against 0.22 at 15 degrees)
     retreat: float = 0.008
     lift: float = 0.15  #: m straight up after sealing (after the retreat)
+    #: m of the lift (and the retreat before it) run at ``pull_speed``: where an object in a
+    #: pile is pulled free and the seal strains most. Once the torso stopped moving on
+    #: straight segments (``hold_torso``) the lift rose 4x faster and a seal passed from
+    #: the slip threshold (0.95) to breaking within a physics step or two, before the
+    #: set-down could start (``tests/deploy/test_twin_pick.py``, 6 kg objects)
+    pull: float = 0.03
+    pull_speed: float = 0.06  #: velocity scale of the pull
     lift_low: float = 0.08  #: m, the lift tried when the first is out of reach (at the rim
     #: of the reach); the pick loop checks a rise of 5 cm
     via_heights: tuple[float, ...] = (0.15, 0.30)  #: m above the pre-grasp, via points tried
@@ -516,20 +523,20 @@ class Planner:
         cfg = self.cfg
         # via points above the pre-grasp keep the transit clear of the table and the pile
         vias = []
-        for h in cfg.via_heights:
+        for p_via in (p_pre + np.array([0.0, 0.0, h]) for h in cfg.via_heights):
             # on the pre-grasp's branch first: a via on another branch swung the upper arm
             # and wrist ~4 rad between the via and the pre-grasp (a 5 s leg of an 11 s
             # transit, twin level-2 scene 1003)
-            p_via = p_pre + np.array([0.0, 0.0, h])
             qv = self.solve(p_via, a, q_pre, local=True, free=True)
             if qv is None:
                 qv = self.solve(p_via, a, q_pre, free=True)
             if qv is not None:
                 vias.append(qv)
-        if not vias:
-            return PlanFailure(
-                "via point above the pre-grasp unreachable", time.perf_counter() - t0
-            )
+        # no via the arm can reach clear of its own body (a tilted grasp near the robot
+        # leaning away from it: twin level 1, scene 1004, two objects at x = -0.18 m left
+        # "via point above the pre-grasp unreachable"): straight to the pre-grasp, the
+        # transit checked against the pile as any
+        direct = not vias
         approach = self.straight(q_pre, p_pre, p_contact, a)
         if approach is None:
             return PlanFailure("straight approach unreachable", time.perf_counter() - t0)
@@ -542,10 +549,16 @@ class Planner:
                     "retreat along the approach unreachable", time.perf_counter() - t0
                 )
         q_back = back[-1] if back else approach[-1]
-        for up in (cfg.lift, cfg.lift_low):
-            lift = self.straight(q_back, p_back, p_back + np.array([0.0, 0.0, up]), a)
-            if lift is not None:
-                break
+        # the pull (the lift's first ``pull`` m, at ``pull_speed``), then the rest
+        p_pull = p_back + np.array([0.0, 0.0, cfg.pull])
+        pull = self.straight(q_back, p_back, p_pull, a) if cfg.pull > 0 else []
+        lift = None
+        if pull is not None:
+            q_pull = pull[-1] if pull else q_back
+            for up in (cfg.lift, cfg.lift_low):
+                lift = self.straight(q_pull, p_pull, p_back + np.array([0.0, 0.0, up]), a)
+                if lift is not None:
+                    break
         if lift is None:
             return PlanFailure("straight lift unreachable", time.perf_counter() - t0)
         # carry the object with the cup as it was at the lift (its weight's moment about the
@@ -565,7 +578,12 @@ class Planner:
         segs = {
             "transit": None,
             "approach": self.chain([q_pre, *approach], cfg.slow),
-            "lift": self.chain([approach[-1], *back, *lift], cfg.slow),
+            "lift": JointTrajectory.concat(
+                [
+                    self.chain([approach[-1], *back, *pull], cfg.pull_speed),
+                    self.chain([(pull or back or approach)[-1], *lift], cfg.slow),
+                ]
+            ),
             "place": None,
             "home": None,
         }
@@ -576,7 +594,11 @@ class Planner:
         # near the contact the cup and tool touch the target by design
         near = (p, 0.03)
         # the first via point whose transit is clear, direct or through a hub
-        routes = (r + [q_pre] for q_via in vias for r in self.routes(q_now, q_via))
+        routes = (
+            self.routes(q_now, q_pre)
+            if direct
+            else (r + [q_pre] for q_via in vias for r in self.routes(q_now, q_via))
+        )
         segs["transit"], why = self.first_clear(routes, lambda tr: self.collides(tr, scene))
         if segs["transit"] is None:
             return PlanFailure(f"transit: {why}", time.perf_counter() - t0)

@@ -442,9 +442,15 @@ def test_objects_seen_without_a_grasp_say_which_stage_dropped_them(twin):
     """The run-end rule: a run that stops with objects in view and none of their
     candidates ranked names, per object, the stage that dropped them (here the policy's
     score: a seal on noisy depth never scores a perfect 1), not "never a target"."""
+    from deploy.nudge import NudgeConfig
     from policy.layer import LayerConfig
 
-    cfg = PickConfig(layer=LayerConfig(min_score=1.0), fallback_layer=None, max_attempts=2)
+    cfg = PickConfig(
+        layer=LayerConfig(min_score=1.0),
+        fallback_layer=None,
+        max_attempts=2,
+        nudge=NudgeConfig(in_a_row=0),  # the stop itself, not the recovery
+    )
     res = pick_all(twin, twin.cup, cfg, oracle=twin)
     assert not res.attempts and res.stopped == "no grasp"
     assert set(res.left) == set(res.remaining) and res.remaining
