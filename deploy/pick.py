@@ -323,6 +323,17 @@ def pick_all(
                 on_attempt(rec)
             continue
         attempts.append(rec)
+        held = [a.reason.startswith("transit: path tolerance") for a in attempts[-2:]]
+        if len(held) == 2 and all(held):
+            # the arm cannot leave where it stands: every transit is held back at once
+            stopped_reason = (
+                "the arm is held back where it stands (2 transits in a row stopped at the "
+                "path tolerance): free it, then run again"
+            )
+            log.warning("stopping: %s", stopped_reason)
+            if on_attempt:
+                on_attempt(rec)
+            break
         if rec.success:
             memory.picked_targets += int(memory.on_target)
             memory.nudges_in_a_row = 0
@@ -1194,8 +1205,17 @@ def execute_pick(
         else:
             success = True
     robot.set_vacuum(False)
-    back = planner.segment(robot.joint_positions(), np.array(robot.workspace.home))
-    executed.append(robot.execute(back).executed)
+    home = segments["home"]
+    if success and np.abs(robot.joint_positions() - home.positions[0]).max() < 0.05:
+        executed.append(robot.execute(home).executed)  # the planned, checked way home
+    elif success or reason.startswith(("place", "dropped")):  # somewhere on the carry
+        back = planner.segment(robot.joint_positions(), np.array(robot.workspace.home))
+        executed.append(robot.execute(back).executed)
+    else:
+        # still over the pile: a direct move home from there struck the bin and the pile,
+        # and the controller then held the arm where every later transit struck again
+        # (twin level 2, scenes 1008-1009: 12 and 5 transits in a row stopped)
+        executed.extend(back_out(robot, planner, segments))
     return PickOutcome(executed, success, reason, peak[0])
 
 
@@ -1212,10 +1232,11 @@ def retreat_to_start(robot: Robot, planner: Planner, transit: JointTrajectory) -
 def back_out(
     robot: Robot, planner: Planner, segments: dict[str, JointTrajectory]
 ) -> list[JointTrajectory]:
-    """After an approach (a pick's or a push's descent) stopped in the pile: back to its
-    start (the pre-grasp, up the approach line), then the planned transit retraced, to
-    where the arm began, instead of a direct move home that nobody checked (it swept
-    through the pile). Returns what each move measured; where one stops, the arm holds."""
+    """Out of the pile after an approach (a pick's or a push's descent) stopped, or a lift
+    that carried nothing away: back to the approach's start (the pre-grasp), then the
+    planned transit retraced, to where the arm began, instead of a direct move home that
+    nobody checked (it swept through the pile). Returns what each move measured; where one
+    stops, the arm holds."""
     out = []
     back = planner.segment(
         robot.joint_positions(), segments["approach"].positions[0], planner.cfg.slow

@@ -159,9 +159,12 @@ def _objects_key(objects: str) -> str:
 def _record(cfg: DatasetConfig, cup) -> dict:
     """What dataset.json holds: the settings, and the cup by content (a YAML path may be
     edited between runs), JSON-normalised so that a read-back record compares equal."""
+    from sim.world import MAX_DEPENETRATION_VELOCITY
+
     d = asdict(cfg)
     d["objects"] = _objects_key(d["objects"])
     d["cup_spec"] = cup.to_dict()
+    d["physics"] = dict(max_depenetration_velocity=MAX_DEPENETRATION_VELOCITY)
     return json.loads(json.dumps(d))
 
 
@@ -219,8 +222,12 @@ def _first_scene_cup(out: Path) -> dict | None:
 
 #: what a setting recorded by no older dataset meant before it existed (the behaviour of
 #: the code then), so that such a dataset resumed under other physics is refused rather
-#: than mixed: PhysX's 10 / 1 solver iterations for a sealed object
-LEGACY_SETTINGS = {"annotate.lift.solver_iterations": [10, 1]}
+#: than mixed: PhysX's 10 / 1 solver iterations for a sealed object, and its unbounded
+#: depenetration velocity (sim.world.MAX_DEPENETRATION_VELOCITY)
+LEGACY_SETTINGS = {
+    "annotate.lift.solver_iterations": [10, 1],
+    "physics.max_depenetration_velocity": None,
+}
 
 
 def settings_diff(old: dict, new: dict) -> list[str]:

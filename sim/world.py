@@ -91,6 +91,20 @@ def flat_mesh_arrays(m):
     return v, f, n
 
 
+#: m/s: the fastest PhysX may push two interpenetrating bodies apart. Its default
+#: (1e32) let the overlaps of a settled pile (sleeping, slightly interpenetrating bodies)
+#: resolve explosively once a pick woke them: in the twin's level-2 scene 1000 the first
+#: approach and lift flung 7 objects off the table, up to 6 m away. 0.5 m/s separates
+#: them within a few steps and flings none there
+MAX_DEPENETRATION_VELOCITY = 0.5
+
+
+def _dynamic_body() -> physx.PhysxRigidDynamicComponent:
+    body = physx.PhysxRigidDynamicComponent()
+    body.set_max_depenetration_velocity(MAX_DEPENETRATION_VELOCITY)
+    return body
+
+
 def build_object(
     scene: sapien.Scene,
     spec: ObjectSpec,
@@ -104,7 +118,7 @@ def build_object(
     parts is rescaled, inertia with it)."""
     parts = convex_parts(spec.mesh, spec.key)
     mat = physx.PhysxMaterial(friction, friction, 0.0)
-    body = physx.PhysxRigidDynamicComponent()
+    body = _dynamic_body()
     one = np.ones(3, np.float32)
     for verts in parts:
         shape = physx.PhysxCollisionShapeConvexMesh(vertices=verts, scale=one, material=mat)
@@ -217,7 +231,7 @@ def add_convex_body(
     are convex: blocks, plates), of ``density`` kg/m^3. ``mesh`` in the entity's frame (m)."""
     hull = mesh.convex_hull
     mat = physx.PhysxMaterial(friction, friction, 0.0)
-    body = physx.PhysxRigidDynamicComponent()
+    body = _dynamic_body()
     shape = physx.PhysxCollisionShapeConvexMesh(
         vertices=np.asarray(hull.vertices, np.float32), scale=np.ones(3, np.float32), material=mat
     )

@@ -66,6 +66,9 @@ class PlanConfig:
     carry: float = 0.4  #: velocity scale while carrying the object to the drop box
     dt: float = 1.0 / 60.0  #: s between trajectory samples
     clearance: float = 0.01  #: m between arm spheres and cloud points
+    #: m the arm's spheres (and a carried object) move at most between the samples a
+    #: segment is checked at (under the smallest sphere's radius, 2.2 cm)
+    check_step: float = 0.015
     carry_raise: tuple[float, ...] = (0.0, 0.15, 0.30)  #: m raised above the lift before
     #: the carry, tried in turn until the carried object clears the scene
     ik_seeds: int = 48
@@ -178,6 +181,22 @@ def body_collision(kin, q: np.ndarray, c: np.ndarray, r: np.ndarray) -> str | No
 
 #: the link of each arm sphere, in :func:`arm_spheres` order
 SPHERE_LINKS = [ln for ln, (offs, _) in ARM_SPHERES.items() for _ in offs]
+
+
+def spaced(moved: np.ndarray, step: float) -> np.ndarray:
+    """Indices of samples no more than about ``step`` apart, given how far each sample moved
+    from the one before (``moved[0]`` = 0): the first, the last, and each where the
+    distance travelled since the last one kept passes ``step``. Checking every k-th sample
+    of a trajectory instead (25 of a transit's 360) left 20 cm between checks at transit
+    speed: the arm swept through objects between them."""
+    n = len(moved)
+    if n <= 2:
+        return np.arange(n)
+    travelled = np.cumsum(moved)
+    bins = np.floor(travelled / step)
+    keep = np.r_[True, bins[1:] != bins[:-1]]
+    keep[-1] = True
+    return np.nonzero(keep)[0]
 
 
 def held_volume(points: np.ndarray, step: float = 0.015, pad: float = 0.01) -> np.ndarray:
@@ -407,9 +426,12 @@ class Planner:
         exclude_instance: int | None = None,
         exclude_near: tuple[np.ndarray, float] | None = None,
     ) -> str | None:
-        """Why the arm along ``traj`` hits the cloud or the table, or None."""
-        q = traj.positions[:: max(1, len(traj) // 25)]
-        c, r = self.sphere_centres(q)
+        """Why the arm along ``traj`` hits the cloud or the table, or None. Checked at
+        samples no sphere moves more than :attr:`PlanConfig.check_step` between."""
+        c, r = self.sphere_centres(traj.positions)
+        moved = np.r_[0.0, np.linalg.norm(np.diff(c, axis=0), axis=-1).max(axis=1)]
+        idx = spaced(moved, self.cfg.check_step)
+        q, c, r = traj.positions[idx], c[idx], r[idx]
         names = [ln for ln, (offs, _) in ARM_SPHERES.items() for _ in offs]
         why = self_collision(c, r) or body_collision(self.kin, q, c, r)
         if why is not None:
@@ -446,8 +468,14 @@ class Planner:
         check only the arm sweep the carried object through the pile."""
         if len(held_local) == 0:
             return None
-        q = traj.positions[:: max(1, len(traj) // 60)]
-        tips = self.kin.fk(q)
+        tips = self.kin.fk(traj.positions)
+        # how far the held points can move between samples: the tip's travel plus its
+        # turn times the object's reach from the tip
+        reach = float(np.linalg.norm(held_local, axis=1).max())
+        d_p = np.linalg.norm(np.diff(tips[:, :3, 3], axis=0), axis=1)
+        rel = np.einsum("nji,njk->nik", tips[:-1, :3, :3], tips[1:, :3, :3])
+        turn = np.arccos(np.clip((np.trace(rel, axis1=1, axis2=2) - 1.0) / 2.0, -1.0, 1.0))
+        tips = tips[spaced(np.r_[0.0, d_p + turn * reach], self.cfg.check_step)]
         # batched matmul: 10x faster here than the equivalent einsum
         pts = (
             held_local @ np.transpose(tips[:, :3, :3], (0, 2, 1)) + tips[:, None, :3, 3]

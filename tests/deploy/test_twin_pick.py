@@ -585,3 +585,37 @@ def test_an_approach_stopped_in_the_pile_backs_out_the_way_it_came():
         assert tips[-1, 2] > 0.13
     finally:
         tw.close()
+
+
+def test_a_woken_bin_does_not_fling_its_objects():
+    """The settled level-2 pile of scene 1000 holds slightly interpenetrating sleeping
+    bodies; a pick wakes them and raises the sealed object's solver iterations. PhysX's
+    default depenetration velocity (1e32) then resolved the overlaps explosively: woken at
+    40 / 8 iterations for 2 s, 14 objects moved over 10 cm and 11 left the table (one 4.3 m
+    away). The cap (``sim.world.MAX_DEPENETRATION_VELOCITY``) separates them gently."""
+    from deploy.robot.twin import SimFetch, TwinConfig
+    from sim.world import MAX_DEPENETRATION_VELOCITY
+
+    tw = SimFetch(TwinConfig(seed=1000, num_objects=40, level="2", depth_model="ideal"))
+    try:
+        bodies = [
+            o.entity.find_component_by_type(sapien.physx.PhysxRigidDynamicComponent)
+            for o in tw.objects.values()
+        ]
+        assert all(
+            b.get_max_depenetration_velocity() == pytest.approx(MAX_DEPENETRATION_VELOCITY)
+            for b in bodies
+        )
+        p0 = tw.object_positions()
+        for b in bodies:
+            b.wake_up()
+            b.set_solver_position_iterations(40)
+            b.set_solver_velocity_iterations(8)
+        for _ in range(480):
+            tw._step()
+        p1 = tw.object_positions()
+        moved = max(float(np.linalg.norm(p1[o] - p0[o])) for o in p0)
+        assert moved < 0.02, moved
+        assert len(tw.on_table()) == len(p0)
+    finally:
+        tw.close()

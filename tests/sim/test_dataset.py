@@ -194,3 +194,6 @@ def test_a_dataset_older_than_a_physics_setting_is_not_resumed_under_the_new_one
     del old["annotate"]["lift"]["solver_iterations"]
     diff = settings_diff(old, new)
     assert len(diff) == 1 and diff[0].startswith("annotate.lift.solver_iterations [10, 1]")
+    del old["physics"]  # and before the depenetration cap: unbounded
+    diff = settings_diff(old, new)
+    assert any(d.startswith("physics.max_depenetration_velocity None -> 0.5") for d in diff)
