@@ -140,7 +140,8 @@ def replay_log(path, execute: bool = False, top: int = 5) -> dict:
         intact=tf.intact,
         error=tf.error,
         policy=policy_name,
-        attempts=len(rows),
+        attempts=sum(r.get("action") != "nudge" for r in rows),
+        nudges=sum(r.get("action") == "nudge" for r in rows),
         same_ranking=n_same,
         rows=rows,
     )
@@ -223,7 +224,9 @@ def logged_workspace(meta: dict, path):
 
 def format_replay(res: dict) -> str:
     lines = [
-        f"{res['file']}: {res['attempts']} attempts, policy {res['policy']}, "
+        f"{res['file']}: {res['attempts']} attempts"
+        + (f" and {res['nudges']} nudges" if res.get("nudges") else "")
+        + f", policy {res['policy']}, "
         f"{res['same_ranking']} with the same grasp ranking"
         + ("" if res["intact"] else f"  (log damaged: {res['error']}; replayed what is intact)")
     ]

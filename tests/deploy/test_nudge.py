@@ -132,8 +132,9 @@ def test_a_plate_on_edge_is_toppled_then_picked_and_the_nudge_is_logged_apart(tm
     assert (row["attempts"], row["successes"], row["nudges"]) == (1, 1, 1)
     assert row["success_rate"] == 1.0 and row["objects_grasped"] == 1
     assert "| Nudges |" in format_report(rep).splitlines()[0]
-    rows = replay_log(log)["rows"]
-    assert [r.get("action") for r in rows] == ["nudge", None]
+    rep = replay_log(log)
+    assert [r.get("action") for r in rep["rows"]] == ["nudge", None]
+    assert (rep["attempts"], rep["nudges"]) == (1, 1)
 
 
 def test_instances_on_the_bin_walls_are_no_targets():
