@@ -323,7 +323,12 @@ def pick_all(
                 on_attempt(rec)
             continue
         attempts.append(rec)
-        held = [a.reason.startswith("transit: path tolerance") for a in attempts[-2:]]
+        # the twin says "path tolerance violated ..."; a ROS 2 controller "controller
+        # aborted: path tolerance violated (...)"
+        held = [
+            a.reason.startswith("transit:") and "path tolerance violated" in a.reason
+            for a in attempts[-2:]
+        ]
         if len(held) == 2 and all(held):
             # the arm cannot leave where it stands: every transit is held back at once
             stopped_reason = (
