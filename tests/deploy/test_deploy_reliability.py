@@ -489,3 +489,34 @@ def test_perception_removes_the_arm_and_keeps_the_workspace():
     x, y = pts[:, 0].reshape(h, w), pts[:, 1].reshape(h, w)
     inside = (x >= -0.3) & (x <= 0.0) & (np.abs(y) <= 0.3)
     np.testing.assert_array_equal(seen.workspace > 0, inside & ~on_arm)
+
+
+def test_two_held_back_transits_in_a_row_end_the_run(monkeypatch, twin):
+    """The run-end rule for an arm that cannot leave where it stands: once two transits
+    in a row were stopped at the path tolerance (the twin's words, or a ROS 2
+    controller's abort), the run ends and says so instead of spending its budget there."""
+    import deploy.pick as pick
+    from deploy.types import JointTrajectory
+
+    reasons = iter(
+        [
+            "transit: path tolerance violated: elbow_flex_joint 0.051 off its trajectory",
+            "transit: controller aborted: path tolerance violated (elbow_flex_joint)",
+            "ok",
+        ]
+    )
+    made = []
+
+    def fake_attempt(robot, cup, cfg, policy, planner, segmenter, crop, index, memory, oracle):
+        rec = _attempt(index, success=False, object_id=index + 1)
+        rec.reason = next(reasons)
+        rec.success = rec.reason == "ok"
+        q = np.zeros((2, 8))
+        rec.planned = JointTrajectory(list(robot.joint_names), np.array([0.0, 0.1]), q, q, q)
+        made.append(rec)
+        return rec
+
+    monkeypatch.setattr(pick, "attempt", fake_attempt)
+    res = pick.pick_all(twin, twin.cup, pick.PickConfig(max_attempts=5))
+    assert len(res.attempts) == 2 and len(made) == 2
+    assert res.stopped.startswith("the arm is held back where it stands")
