@@ -404,6 +404,16 @@ def test_goal_tolerances_are_checked_when_the_goal_gives_them(robot):
         code, why = run(1e-6)  # no drive settles to a micro-radian in 1 ms
         assert code == FollowJointTrajectory.Result.GOAL_TOLERANCE_VIOLATED
         assert "from its goal (tolerance 0.0000)" in why
+        # the aborted goal's arm still settles: plan the next one from where it came to
+        # rest (on a loaded machine the joint state read at once could lag past the start
+        # tolerance and the goal was refused)
+        last = robot.joint_positions()
+        for _ in range(100):
+            time.sleep(0.05)
+            now = robot.joint_positions()
+            if np.abs(now - last).max() < 1e-4:
+                break
+            last = now
         assert run(0.05) == (FollowJointTrajectory.Result.SUCCESSFUL, "")
     finally:
         executor.shutdown(timeout_sec=2.0)
