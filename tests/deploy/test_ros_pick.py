@@ -10,6 +10,7 @@ import yaml
 
 from deploy.cli import run_picks
 from deploy.log.trial_log import read_trials
+from deploy.nudge import is_nudge
 from tests.deploy.test_ros_live import TwinNodeProcess, _ros_env
 
 pytest.importorskip("rclpy", reason="needs rclpy: run scripts/setup_ros.sh")
@@ -67,10 +68,17 @@ def test_pick_all_over_ros2_matches_the_direct_twin(tmp_path, monkeypatch):
     assert ros_log.metadata["run"]["twin"] is None  # nothing but the robot's sensors
     # the same log structure: topics (but the renderer's masks, which only the twin has),
     # and per attempt the same kinds of records
-    assert set(ros_log.topics) == set(direct_log.topics) - {"/head_camera/seg/image_raw"}
+    # (the further head views, and a nudge that logs them, come only where a run got stuck
+    # on a leftover fragment: the ROS run, without the twin's truth, may)
+    views = {t for t in set(ros_log.topics) | set(direct_log.topics) if "/views/" in t}
+    seg = {"/head_camera/seg/image_raw"}
+    assert set(ros_log.topics) - views == set(direct_log.topics) - seg - views
     # (a seal that slips in one run and not the other adds an attempt: compare the
-    # successful attempts, which both runs have one per object)
-    won = [[a for a in log.attempts if a.success] for log in (ros_log, direct_log)]
+    # successful attempts, which both runs have one per object; a nudge is no attempt)
+    won = [
+        [a for a in log.attempts if a.success and not is_nudge(a.details)]
+        for log in (ros_log, direct_log)
+    ]
     assert len(won[0]) == len(won[1]) == OBJECTS
     for a, b in zip(*won, strict=True):
         assert a.planned is not None and b.planned is not None
