@@ -461,8 +461,14 @@ def test_head_controller_follows_and_the_camera_moves_with_it(robot):
     head = JointTrajectory(["head_pan_joint", "head_tilt_joint"], t, q, v, a)
     res = _send_unchecked(robot, robot._head, head)
     assert res.completed, res.reason
-    with robot._lock:
-        pan = robot._joints.positions(["head_pan_joint"])[0]
+    # the joint state read at once may lag the head on a loaded machine (0.145 of 0.2 rad
+    # once): it must get there within a few of the node's state messages
+    for _ in range(50):
+        with robot._lock:
+            pan = robot._joints.positions(["head_pan_joint"])[0]
+        if abs(pan - (pan0 + 0.2)) < 0.02:
+            break
+        time.sleep(0.1)
     assert abs(pan - (pan0 + 0.2)) < 0.02
     time.sleep(0.3)
     after = rm.from_transform_stamped(
