@@ -724,6 +724,9 @@ class TwinNode:
         )
         info = self._to_rclpy(rm.to_camera_info(obs.K, w, h, 0, frame), sm.CameraInfo)
         stamp = self._stamp_ns(sim_ns)
+        if self.cfg.record_dir is not None:
+            # recorded before it is published: a client that got the frame finds the file
+            self._record(obs, cam_in_base, stamp)
         # the camera's transform at the frame's stamp first: a client looks it up at once
         self._pub["tf"].publish(self._tf_message({frame: cam_in_base}, rc.world_frame, stamp))
         for key, msg in (("rgb_info", info), ("rgb", rgb)):
@@ -735,8 +738,6 @@ class TwinNode:
             self._set_time(msg.header.stamp, stamp_depth)
             self._pub[key].publish(msg)
         self.frames_published += 1
-        if self.cfg.record_dir is not None:
-            self._record(obs, cam_in_base, stamp)
 
     def _record(self, obs: Any, cam_in_base: np.ndarray, stamp: int) -> None:
         d = Path(self.cfg.record_dir)
