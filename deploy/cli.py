@@ -35,6 +35,10 @@ ROBOTS = ("auto", "sim", "ros2")
 AUTO_TIMEOUT_S = 2.0
 #: the paper's real-robot protocol (Table III): objects and level per clutter level
 TWIN_PRESETS = {"level1": (20, "1"), "level2": (40, "2"), "mix": (60, "mix")}
+#: the object screen of the presets (sim.objects.screen): as the paper's experimenters chose
+#: household objects their cup could pick, a preset draws only models the cup can pick alone
+#: in at least half of their resting poses (``--screen 0``: every model of the level)
+PRESET_SCREEN = 0.5
 LEVELS = ("1", "2", "3", "mix")
 MAX_OBJECTS = 200  #: more than a table (or the clutter generator) holds
 VIDEO_SUFFIXES = (".mp4",)  #: what the twin's OpenCV mp4v writer produces
@@ -214,6 +218,7 @@ def run_picks(
     give_up_after: int = 2,
     overwrite: bool = False,
     preset: str | None = None,
+    screen: float | None = None,
     depth_model: str = "carmine",
     calibration_error: bool = True,
     segmenter: str | None = None,
@@ -252,6 +257,8 @@ def run_picks(
         if preset not in TWIN_PRESETS:
             raise ConfigError(f"--preset {preset!r}: choose one of {', '.join(TWIN_PRESETS)}")
         num_objects, level = TWIN_PRESETS[preset]
+    if screen is None:
+        screen = PRESET_SCREEN if preset is not None else 0.0
     check_depth_model(depth_model)
     if not 0 <= slip_strain <= 1:
         raise ConfigError(
@@ -299,6 +306,7 @@ def run_picks(
             level=level,
             depth_model=depth_model,
             calibration=CalibrationError() if calibration_error else CalibrationError.none(),
+            screen=screen,
         )
         robot = oracle = SimFetch(twin_cfg, cup, camera_cal)
         robot_meta = dict(
@@ -306,6 +314,7 @@ def run_picks(
             seed=seed,
             level=level,
             num_objects=len(robot.objects),
+            screen=_screen_record(robot, screen),
             objects={
                 oid: dict(name=o.name, category=o.category, color=o.color, level=o.level)
                 for oid, o in robot.objects.items()
@@ -415,6 +424,7 @@ def run_picks(
             level=level,
             objects=len(robot.objects),
             removed_at_drop=len(robot.removed),
+            screen=_screen_record(robot, screen),
             depth_model=depth_model,
             calibration_error=calibration_error,
         )
@@ -503,6 +513,10 @@ _PRESET_HELP = (
     "The paper's real-robot protocol: level1 (20 primitive objects on the table), level2 "
     "(40 objects in a bin), mix (60 in a bin); sets --num-objects and --level."
 )
+_SCREEN_HELP = (
+    "Twin objects: draw only models the cup can pick alone in at least this share of "
+    f"their resting poses (default {PRESET_SCREEN} with --preset, else 0: every model)."
+)
 _DEPTH_HELP = "Head-camera sensor: carmine (structured-light depth, a real Fetch) | ideal."
 _CALIB_HELP = "Believed camera pose / intrinsics off by a few mm and 0.3 deg, as a real robot."
 _CALIBRATION_HELP = (
@@ -515,6 +529,11 @@ _SLIP_HELP = (
     "breaks it during the lift (0: never; robots without a strain reading never do)."
 )
 _OVERWRITE_HELP = "Replace an existing --log / --video; the old log is kept until the run ends."
+
+
+def _screen_record(twin, screen: float) -> dict | None:
+    """The twin's object screen for the run's record (None: none)."""
+    return None if twin.screened is None else dict(min_share=screen, **twin.screened.record())
 
 
 def _pick_command(search: bool, as_json: bool, verbose: bool, **opts) -> None:
@@ -571,6 +590,7 @@ def _pick_cli(name: str, search: bool, prompt_option, doc: str) -> None:
         overwrite: bool = typer.Option(False, "--overwrite", help=_OVERWRITE_HELP),
         cup: str = typer.Option("bellows_15mm", help="Cup preset or YAML file."),
         preset: str = typer.Option(None, help=_PRESET_HELP),
+        screen: float = typer.Option(None, min=0.0, max=1.0, help=_SCREEN_HELP),
         depth_model: str = typer.Option("carmine", help=_DEPTH_HELP),
         calibration_error: bool = typer.Option(True, help=_CALIB_HELP),
         calibration: str = typer.Option(None, help=_CALIBRATION_HELP),
@@ -602,6 +622,7 @@ def _pick_cli(name: str, search: bool, prompt_option, doc: str) -> None:
             overwrite=overwrite,
             cup_name=cup,
             preset=preset,
+            screen=screen,
             depth_model=depth_model,
             calibration_error=calibration_error,
             calibration=calibration,

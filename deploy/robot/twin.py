@@ -152,6 +152,10 @@ class TwinConfig:
     #: every physics step); a transit that strikes the pile was 0.35 rad off when the next
     #: segment was refused, with 11 objects swept off the table (level 1, scene 1008)
     path_tolerance: float | None = 0.05
+    #: draw the clutter only from object models the cup can pick at all (sim.objects.screen:
+    #: sealable alone on a table in at least this share of drops), as the paper's
+    #: experimenters chose their real objects; 0: every model of the level
+    screen: float = 0.0
 
     @property
     def bin(self) -> bool:
@@ -193,6 +197,8 @@ class SimFetch:
         self.joint_names = list(ARM_JOINTS)
         self.limits: RobotLimits = FETCH.limits()
         t0 = time.perf_counter()
+        #: the object screen's outcome (sim.objects.screen.ScreenResult; None: no screen)
+        self.screened = None
         clutter = self._make_clutter()
         self.sapien_scene = new_scene(cfg.timestep, ground_z=-cfg.table_height)
         self._add_table()
@@ -299,7 +305,20 @@ class SimFetch:
         )
         if cfg.num_objects == 0:
             return ClutterScene(cc, None, [], [], 0.0, True)
-        return generate_clutter(load_library(cfg.objects, seed=0), cc)
+        library = load_library(cfg.objects, seed=0)
+        if cfg.screen > 0:
+            from sim.objects.screen import ScreenConfig, screen_library
+
+            level = [s for s in library if cfg.level == "mix" or str(s.level) == cfg.level]
+            self.screened = screen_library(level, self.cup, ScreenConfig(min_share=cfg.screen))
+            if not self.screened.passed:
+                raise ConfigError(
+                    f"screen {cfg.screen}: none of the {len(level)} level-{cfg.level} object "
+                    "models is pickable alone in that share of drops; lower the screen "
+                    "(--screen) or use --screen 0 for every model"
+                )
+            library = self.screened.passed
+        return generate_clutter(library, cc)
 
     def _add_table(self) -> None:
         b = self.sapien_scene.create_actor_builder()
