@@ -9,6 +9,7 @@ from pathlib import Path
 
 import typer
 
+from deploy.nudge import NudgeConfig
 from sim.cli_common import fail as _fail
 from sim.cli_common import run_app, setup_logging
 from sim.errors import ConfigError, OutputPathError, SimError
@@ -229,7 +230,7 @@ def run_picks(
     checkpoint: str | None = None,
     views: str = "fallback",
     slip_strain: float = 0.95,
-    nudges: int = 3,
+    nudges: int = NudgeConfig.in_a_row,
 ) -> dict:
     """The body of ``pick-all`` / ``pick``: returns the run summary.
 
@@ -241,7 +242,7 @@ def run_picks(
     """
     from calibration.result import calibration_to_data
     from deploy.log.trial_log import TrialLogger
-    from deploy.nudge import NudgeConfig, is_nudge
+    from deploy.nudge import is_nudge
     from deploy.pick import PickConfig, RunConfig, first_look, pick_all
     from deploy.robot.twin import CalibrationError, SimFetch, TwinConfig
     from deploy.views import ViewConfig
@@ -596,7 +597,7 @@ def _pick_cli(name: str, search: bool, prompt_option, doc: str) -> None:
         calibration: str = typer.Option(None, help=_CALIBRATION_HELP),
         views: str = typer.Option("fallback", help=_VIEWS_HELP),
         slip_strain: float = typer.Option(0.95, min=0.0, max=1.0, help=_SLIP_HELP),
-        nudges: int = typer.Option(3, min=0, help=_NUDGES_HELP),
+        nudges: int = typer.Option(NudgeConfig.in_a_row, min=0, help=_NUDGES_HELP),
         as_json: bool = typer.Option(False, "--json", help="Print one JSON object on stdout."),
         verbose: bool = typer.Option(False, "--verbose", "-v"),
     ) -> None:

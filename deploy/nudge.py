@@ -46,8 +46,9 @@ class NudgeConfig:
     #: nudges in a row without a successful pick between them (0: never; the run then
     #: ends at the first dead end). In the twin's level-2 bins (5 scenes, code 8eb2c0c,
     #: at most 10 a run) the picks grew with every nudge allowed: 49 objects with none, 54
-    #: with 3, 67 with 10, so a run keeps pushing while pushes keep freeing objects
-    in_a_row: int = 3
+    #: with 3, 67 with 10, so a run keeps pushing while pushes keep freeing objects; over
+    #: those runs a limit of 3 in a row would have lost 12 of their 151 picks, 4 only one
+    in_a_row: int = 4
     #: the cup's tip pushes at this share of the object's observed height above its lowest
     #: observed point (low enough to topple a plate on edge, high enough to miss what it
     #: lies on)
