@@ -725,6 +725,12 @@ def twin_node(
         10, min=0, max=MAX_OBJECTS, help="Objects dropped into the twin scene (0: none)."
     ),
     level: str = typer.Option("1", help=_LEVEL_HELP),
+    screen: float = typer.Option(
+        0.0,
+        min=0.0,
+        max=1.0,
+        help="Draw only models the cup can pick alone in this share of drops.",
+    ),
     depth_model: str = typer.Option("carmine", help=_DEPTH_HELP),
     calibration_error: bool = typer.Option(True, help=_CALIB_HELP),
     cup: str = typer.Option("bellows_15mm", help="Cup preset or YAML file."),
@@ -775,6 +781,7 @@ def twin_node(
         level=level,
         depth_model=depth_model,
         calibration=CalibrationError() if calibration_error else CalibrationError.none(),
+        screen=screen,
     )
     node_cfg = TwinNodeConfig(
         node_name=node_name,
