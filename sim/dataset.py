@@ -222,10 +222,12 @@ def _first_scene_cup(out: Path) -> dict | None:
 
 #: what a setting recorded by no older dataset meant before it existed (the behaviour of
 #: the code then), so that such a dataset resumed under other physics is refused rather
-#: than mixed: PhysX's 10 / 1 solver iterations for a sealed object, and its unbounded
-#: depenetration velocity (sim.world.MAX_DEPENETRATION_VELOCITY)
+#: than mixed: PhysX's 10 / 1 solver iterations for a sealed object, its unbounded
+#: depenetration velocity (sim.world.MAX_DEPENETRATION_VELOCITY), and bellows as stiff
+#: pressed as pulled (LiftConfig.press_stiffness)
 LEGACY_SETTINGS = {
     "annotate.lift.solver_iterations": [10, 1],
+    "annotate.lift.press_stiffness": None,
     "physics.max_depenetration_velocity": None,
 }
 

@@ -55,6 +55,15 @@ class LiftConfig:
     #: it let a 36 g bottle stretch the seal to 0.95 of its break without rising, where 40 /
     #: 8 gives the 20 N and lifts it (benchmarks/lift_probe.py, level-2 scene 1005)
     solver_iterations: tuple[int, int] = (40, 8)
+    #: N/m along the approach while the bellows are compressed (the cup pressed further
+    #: into the object than where the seal formed). The seal's drive is stiff against
+    #: pulling and shearing (CupSpec.stiffness), but bellows give way when pressed: with the
+    #: stiff drive both ways, the twin's 4-8 mm press after the seal formed pushed the object
+    #: with the drive's full 20 N into the pile, which shifted and turned it, so the seal
+    #: was strained before the lift began (median 0.4, up to 0.9 of its break; 10 of 27
+    #: lifts of level-2 scene 1006 set down). 250 N/m: 2 N at 8 mm, 5 N over the 20 mm
+    #: bellows. None: the stiff drive both ways (datasets made before 2026-12-24)
+    press_stiffness: float | None = 250.0
 
 
 def lift_profile(cfg: LiftConfig, dt: float) -> np.ndarray:
@@ -135,19 +144,42 @@ class SuctionJoint:
         self.drive.set_drive_property_slerp(k_rot, k_rot * 0.05, t_imp)
         self.drive.set_limit_cone(cup.bend_angle, cup.bend_angle)
         self.max_stretch = lift.break_stretch * cup.force_limit / cup.stiffness
+        self._f_imp = f_imp
+        self._pressed = False  # the drive along the approach is the soft press spring
         self.attached = True
 
     def attachment(self) -> sapien.Pose:
         """World pose of the contact frame on the object."""
         return self.obj.pose * self.in_obj
 
-    def _deformation(self) -> tuple[float, float]:
-        """(stretch m, bend angle rad) of the seal now."""
+    def _along(self) -> tuple[sapien.Pose, sapien.Pose, np.ndarray, float]:
+        """(attachment, cup frame, their offset, its part along the approach: > 0 pulled
+        apart, < 0 the bellows compressed)."""
         attach = self.attachment()
         cup_frame = self.cup_entity.pose * self.in_cup
         d = np.asarray(attach.p - cup_frame.p, float)
         axis = cup_frame.to_transformation_matrix()[:3, 0]  # the approach, into the object
-        along = float(d @ axis)
+        return attach, cup_frame, d, float(d @ axis)
+
+    def _comply(self) -> None:
+        """The bellows' give under compression (``LiftConfig.press_stiffness``): the drive
+        along the approach is the soft press spring while compressed, the seal's stiff one
+        otherwise (the two agree where the offset crosses 0)."""
+        k = self.lift.press_stiffness
+        if k is None:
+            return
+        pressed = self._along()[3] < 0.0
+        if pressed != self._pressed:
+            cup = self.cup
+            if pressed:
+                self.drive.set_drive_property_x(k, k * cup.damping / cup.stiffness, self._f_imp)
+            else:
+                self.drive.set_drive_property_x(cup.stiffness, cup.damping, self._f_imp)
+            self._pressed = pressed
+
+    def _deformation(self) -> tuple[float, float]:
+        """(stretch m, bend angle rad) of the seal now."""
+        attach, cup_frame, d, along = self._along()
         # pulling apart (along > 0) and shearing stretch the seal; pressing the cup further
         # into the object (along < 0) compresses the bellows and does not break it
         stretch = float(np.sqrt(max(along, 0.0) ** 2 + max(d @ d - along * along, 0.0)))
@@ -166,9 +198,12 @@ class SuctionJoint:
         )
 
     def check(self) -> int:
-        """OK while sealed; BROKE_FORCE / BROKE_BEND (and the drive removed) once it breaks."""
+        """Once per physics step while sealed: the bellows' give under compression
+        (:meth:`_comply`), then the seal-break test: OK while sealed; BROKE_FORCE /
+        BROKE_BEND (and the drive removed) once it breaks."""
         if not self.attached:
             return BROKE_FORCE
+        self._comply()
         stretch, angle = self._deformation()
         if stretch > self.max_stretch or angle > self.cup.bend_angle + self.lift.bend_margin:
             self.release()

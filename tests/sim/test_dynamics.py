@@ -87,11 +87,12 @@ def test_lift_profile_is_smooth_and_reaches_the_height():
     assert np.abs(np.diff(v) * 240).max() <= cfg.accel * 1.01
 
 
-def _press_and_lift(iterations):
+def _press_and_lift(iterations, press_stiffness=None, per_step=False):
     """A 36 g plate under the edge of a 0.5 kg slab, between two neighbours: a kinematic
-    cup seals on its free end, presses 8 mm in (the drive's spring asks 80 N, capped at
-    20 N), then lifts 3 cm. Returns the contact force on the plate at the press (N, up)
-    and the seal's strain at the top."""
+    cup seals on its free end, presses 8 mm in (the stiff drive's spring asks 80 N, capped
+    at 20 N), then lifts 3 cm. Returns the contact force on the plate at the press (N, up)
+    and the seal's strain at the top. ``per_step``: the joint's per-step update
+    (:meth:`SuctionJoint.check`, as the twin and the dataset call it) runs."""
     from sim.suction.dynamics import SuctionJoint
 
     scene = new_scene()
@@ -124,12 +125,14 @@ def _press_and_lift(iterations):
         plate,
         sapien.Pose([-0.015, 0, 0.02], down),
         load_cup("bellows_15mm"),
-        LiftConfig(solver_iterations=iterations),
+        LiftConfig(solver_iterations=iterations, press_stiffness=press_stiffness),
     )
     dt = scene.get_timestep()
     for k in range(120):
         body.set_kinematic_target(sapien.Pose([-0.015, 0, 0.02 - min(k / 60, 1) * 0.008], down))
         scene.step()
+        if per_step:
+            assert joint.check() == 0
     up = 0.0
     for c in scene.get_contacts():
         ents = [b.entity for b in c.bodies]
@@ -139,6 +142,8 @@ def _press_and_lift(iterations):
     for k in range(240):
         body.set_kinematic_target(sapien.Pose([-0.015, 0, 0.012 + k / 240 * 0.03], down))
         scene.step()
+        if per_step:
+            joint.check()
     return -up, joint.strain()
 
 
@@ -152,3 +157,14 @@ def test_a_sealed_object_in_a_pile_gets_the_drive_force_it_is_owed():
     assert pressed > 12.0 and strain < 0.95, (pressed, strain)
     pressed, strain = _press_and_lift((1, 1))  # the body's own 10 / 1 stays
     assert pressed < 8.0 and strain > 1.0, (pressed, strain)
+
+
+def test_pressed_bellows_give_way_and_still_hold_what_they_held():
+    """``LiftConfig.press_stiffness``: pressed 8 mm past where the seal formed, the cup
+    pushes the plate with the soft bellows (about 2 N at 250 N/m) instead of the stiff
+    drive's 20 N; pulled, the seal is as strong as ever, and strained less, the plate not
+    having been shoved into its neighbours."""
+    soft, strain_soft = _press_and_lift((40, 8), press_stiffness=250.0, per_step=True)
+    stiff, strain_stiff = _press_and_lift((40, 8), press_stiffness=None, per_step=True)
+    assert soft < 4.0 and stiff > 12.0, (soft, stiff)
+    assert strain_soft < 0.95 and strain_soft <= strain_stiff + 0.05, (strain_soft, strain_stiff)
