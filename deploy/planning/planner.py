@@ -58,13 +58,6 @@ class PlanConfig:
     #: set-down could start (``tests/deploy/test_twin_pick.py``, 6 kg objects)
     pull: float = 0.03
     pull_speed: float = 0.06  #: velocity scale of the pull
-    #: an object whose observed points come within ``wall_near`` m of a bin wall is pulled
-    #: away from it: the pull rises ``wall_slope`` m inward per m up (then the lift goes
-    #: straight up). Straight up, a lift drags it along the wall it leans on: of 10
-    #: set-downs in a level-2 bin (twin, scene 1003, screened objects) 7 had the bin
-    #: pressing on the object with 5-29 N as the strain passed 0.9 (slipdiag, 2026-12-24)
-    wall_near: float = 0.02
-    wall_slope: float = 0.5
     lift_low: float = 0.08  #: m, the lift tried when the first is out of reach (at the rim
     #: of the reach); the pick loop checks a rise of 5 cm
     via_heights: tuple[float, ...] = (0.15, 0.30)  #: m above the pre-grasp, via points tried
@@ -249,7 +242,6 @@ class Planner:
     ):
         self.kin, self.limits, self.cfg = kin, limits, cfg
         self.table_half = workspace.table_half
-        self.workspace = workspace
         self.otg = Ruckig(8)
         rng = np.random.default_rng(cfg.seed)
         b = limits.bounds
@@ -585,26 +577,14 @@ class Planner:
                     "retreat along the approach unreachable", time.perf_counter() - t0
                 )
         q_back = back[-1] if back else approach[-1]
-        # the pull (the lift's first ``pull`` m, at ``pull_speed``; away from a bin wall the
-        # object touches, where the arm can), then the rest
-        pull, p_pull = [], p_back
-        if cfg.pull > 0:
-            away = self.workspace.away_from_walls(
-                p_contact if held is None else held, cfg.wall_near
-            )
-            ends = [p_back + np.array([0.0, 0.0, cfg.pull])]
-            if away.any():
-                ends.insert(0, ends[0] + cfg.wall_slope * cfg.pull * away)
-            for p_pull in ends:
-                pull = self.straight(q_back, p_back, p_pull, a)
-                if pull is not None:
-                    break
+        # the pull (the lift's first ``pull`` m, at ``pull_speed``), then the rest
+        p_pull = p_back + np.array([0.0, 0.0, cfg.pull])
+        pull = self.straight(q_back, p_back, p_pull, a) if cfg.pull > 0 else []
         lift = None
         if pull is not None:
             q_pull = pull[-1] if pull else q_back
             for up in (cfg.lift, cfg.lift_low):
-                top = np.array([p_pull[0], p_pull[1], p_back[2] + up])
-                lift = self.straight(q_pull, p_pull, top, a)
+                lift = self.straight(q_pull, p_pull, p_back + np.array([0.0, 0.0, up]), a)
                 if lift is not None:
                     break
         if lift is None:

@@ -61,21 +61,6 @@ class Workspace:
         cx, cy, ix, iy, h, _ = self.bin
         return np.array([[cx - ix / 2, cy - iy / 2, -0.01], [cx + ix / 2, cy + iy / 2, h]])
 
-    def away_from_walls(self, points: np.ndarray, near: float) -> np.ndarray:
-        """(3,) the horizontal unit direction into the bin away from every wall that
-        ``points`` (an object's, or one contact) come within ``near`` m of; zeros where none
-        does, or without a bin."""
-        p = np.asarray(points, float).reshape(-1, 3)
-        out = np.zeros(3)
-        if not self.bin or not len(p):
-            return out
-        cx, cy, ix, iy, _, _ = self.bin
-        for axis, c, half in ((0, cx, ix / 2), (1, cy, iy / 2)):
-            d = p[:, axis] - c
-            out[axis] += float((d > half - near).any()) - float((d < near - half).any())
-        n = np.linalg.norm(out)
-        return -out / n if n > 0 else out
-
     def on_bin_walls(self, points: np.ndarray, margin: float = 0.012) -> np.ndarray:
         """(N,) bool: points within ``margin`` of the bin's walls (none without a bin)."""
         p = np.asarray(points, float).reshape(-1, 3)

@@ -102,37 +102,3 @@ def test_straight_segments_hold_the_slow_torso_and_vias_keep_the_branch(targets,
             assert np.abs(via - q_pre).max() < 1.0
     assert n >= 3 and branch >= 3
     assert held < 0.6 * moved, (held, moved)
-
-
-def test_an_object_at_a_bin_wall_is_pulled_away_from_it(home):
-    """``PlanConfig.wall_near`` / ``wall_slope``: the pull of a grasp on an object that
-    touches a bin wall rises inward, away from the wall, then the lift goes straight up;
-    in the middle of the bin the pull is straight up."""
-    from dataclasses import replace
-
-    from deploy.planning.planner import PickPlan, PlanConfig
-
-    ws = replace(WS, bin=(0.0, 0.0, 0.40, 0.40, 0.12, 0.01))
-    cfg = PlanConfig()
-    planner = make_planner(ws, load_cup(), cfg)
-    down = frame_from_approach(np.array([[0.0, 0.0, -1.0]]))[0]
-    moved = {}
-    for name, x in (("wall", 0.16), ("middle", 0.0)):
-        p = np.array([x, 0.0, 0.06])
-        # the object's observed points: a 4 cm wide bottle reaching to 5 mm from the +x wall
-        held = p + np.stack(
-            np.meshgrid([-0.02, 0.0, 0.035], [-0.02, 0.0, 0.02], [-0.03, 0.0]), -1
-        ).reshape(-1, 3)
-        if name == "middle":
-            held = held - [0.02, 0.0, 0.0]
-        res = planner.plan_pick(home, home, p, down, None, None, np.array(ws.drop_xyz), held=held)
-        assert isinstance(res, PickPlan), (name, res)
-        tips = np.array([planner.kin.fk(q)[:3, 3] for q in res.segments["lift"].positions])
-        start, top = tips[0], tips[-1]
-        assert top[2] - start[2] > 0.1  # it lifts
-        moved[name] = top[:2] - start[:2]
-    # at the wall: moved inward (-x) by the pull's share (3 cm up x 0.5), not sideways
-    np.testing.assert_allclose(moved["wall"], [-cfg.wall_slope * cfg.pull, 0.0], atol=3e-3)
-    np.testing.assert_allclose(moved["middle"], [0.0, 0.0], atol=2e-3)
-    assert ws.away_from_walls(np.array([[0.19, -0.19, 0.05]]), 0.02) @ [1, -1, 0] < -1.4
-    assert not Workspace().away_from_walls(np.array([[0.19, 0.0, 0.05]]), 0.02).any()  # no bin
