@@ -99,6 +99,7 @@ class _TinyTwin:
     def __init__(self, cfg, cup, calibration=None):
         self.objects = {1: SimpleNamespace(name="red box", color="red", category="box", level=1)}
         self.removed = []
+        self.screened = None  # no object screen
 
     def catalogue(self):
         return {1: dict(name="red box", color="red", category="box")}

@@ -463,9 +463,10 @@ def test_a_tilted_grasp_backs_out_along_its_approach_before_it_rises():
     """The lift starts with a retreat along the approach (``PlanConfig.retreat``): rising
     straight up from a tilted, pressed cup shears the bellows by the rise times the
     tilt's sine before the object moves. The same 15-degree grasp on a free box, planned
-    both ways: the lift's first part runs back along the approach line, and the seal
-    strains less (0.19 against 0.22: a free box slides along with the cup; in a pile it
-    cannot)."""
+    both ways: the lift's first part runs back along the approach line. With bellows as
+    stiff pressed as pulled the retreat also lowered the seal's peak strain (0.19 against
+    0.22); since they give way when pressed (``LiftConfig.press_stiffness``) a free box
+    strains little either way (0.13), and the retreat must not make it worse."""
     from deploy.pick import execute_pick
     from deploy.planning.planner import PlanConfig, make_planner
     from deploy.robot.twin import CalibrationError, SimFetch, TwinConfig
@@ -502,7 +503,7 @@ def test_a_tilted_grasp_backs_out_along_its_approach_before_it_rises():
         assert out.success, out.reason
         peak[retreat] = out.peak_strain
         tw.close()
-    assert peak[0.008] < peak[0.0] - 0.02, peak
+    assert max(peak.values()) < 0.2 and peak[0.008] <= peak[0.0] + 0.01, peak
 
 
 def test_an_arm_that_strikes_something_stops_at_the_path_tolerance():
