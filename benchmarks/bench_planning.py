@@ -8,7 +8,11 @@ camera) for each scene given, the first ``--per-scene`` of each; the scene seeds
 fix them. Goal (issue 17): IK + ruckig <= 50 ms per grasp on 2 cores, history-free. Also the
 planned robot motion per pick (median seconds per segment), what the robot then runs.
 
+Also how far each plannable carry turns the cup's axis away from the lift's (the bound is
+``PlanConfig.carry_tilt``; ``--carry-tilt off`` plans without it, as before 2026-12-24).
+
 Run: .venv/bin/python benchmarks/bench_planning.py [--scenes 1:1000 2:1000] [--per-scene 24]
+  [--carry-tilt DEG|off]
 """
 
 from __future__ import annotations
@@ -22,7 +26,7 @@ import warnings
 import numpy as np
 
 from deploy.pick import to_policy_observation
-from deploy.planning.planner import CollisionScene, PickPlan, make_planner
+from deploy.planning.planner import CollisionScene, PickPlan, PlanConfig, make_planner
 from deploy.robot.twin import SimFetch, TwinConfig
 from policy.layer import LayerConfig, predict
 from policy.policies import get_policy
@@ -90,19 +94,25 @@ def main() -> None:
     ap.add_argument("--scenes", nargs="+", default=["1:1000", "2:1000"], help="level:seed")
     ap.add_argument("--per-scene", type=int, default=24)
     ap.add_argument("--outcomes", help="write each target's outcome (JSON list) here")
+    ap.add_argument("--carry-tilt", default=None, help="degrees, or off (default: PlanConfig's)")
     args = ap.parse_args()
+    cfg = PlanConfig()
+    if args.carry_tilt is not None:
+        tilt = None if args.carry_tilt == "off" else np.radians(float(args.carry_tilt))
+        cfg = PlanConfig(carry_tilt=tilt)
     warnings.filterwarnings("ignore")
     logging.disable(logging.WARNING)
     fresh_res, shared, reverse, full = [], [], [], []
     ik_rk, total, per_plan_calls = [], [], []
     motion: dict[str, list[float]] = {}  # planned seconds of robot motion per segment
     rec_calls: list[tuple[int, bool]] = []
+    turns: list[float] = []  # degrees the cup's axis turns from the lift's over the carry
     for spec in args.scenes:
         level, seed = spec.split(":")
         robot, scene, ts = targets(level, int(seed), args.per_scene)
-        one = make_planner(robot.workspace, robot.cup)
+        one = make_planner(robot.workspace, robot.cup, cfg)
         for t in ts:  # a fresh planner per target: the reference, and the timings
-            p = make_planner(robot.workspace, robot.cup)
+            p = make_planner(robot.workspace, robot.cup, cfg)
             rec = Recorder(p)
             t0 = time.perf_counter()
             res = plan(p, robot, scene, t)
@@ -113,13 +123,15 @@ def main() -> None:
             rec_calls += rec.calls
             if isinstance(res, PickPlan):
                 ik_rk.append(res.ik_seconds + res.ruckig_seconds)
+                axis = p.kin.fk(res.key_q["lift"])[:3, 0]
+                turns.append(np.degrees(p.axis_turn(res.segments["place"], axis)))
                 for name, seg in res.segments.items():
                     motion.setdefault(name, []).append(seg.duration)
                 motion.setdefault("whole pick", []).append(
                     sum(s.duration for s in res.segments.values())
                 )
         shared += [outcome(plan(one, robot, scene, t)) for t in ts]
-        back = make_planner(robot.workspace, robot.cup)
+        back = make_planner(robot.workspace, robot.cup, cfg)
         reverse += [outcome(plan(back, robot, scene, t)) for t in ts[::-1]][::-1]
     n = len(fresh_res)
     ok_iters = [i for i, ok in rec_calls if ok]
@@ -135,6 +147,13 @@ def main() -> None:
         print(f"{'IK + ruckig per plannable grasp':<36} {1000 * statistics.median(ik_rk):>9.1f} ms")
     print(f"{'whole plan per grasp (all checks)':<36} {1000 * statistics.median(total):>9.1f} ms")
     print(f"{'IK solves per plan':<36} {statistics.median(per_plan_calls):>12.1f}")
+    if turns:
+        tilt = "off" if cfg.carry_tilt is None else f"{np.degrees(cfg.carry_tilt):.0f} deg"
+        print(
+            f"{'carry: cup axis turn (bound ' + tilt + ')':<36} {statistics.median(turns):>7.1f} deg"
+            f"  (90th pct {np.percentile(turns, 90):.1f}, max {max(turns):.1f}, "
+            f"{sum(t > 30 for t in turns)} > 30)"
+        )
     for name, ds in motion.items():  # what the robot (or the twin's physics) then runs
         print(f"{'  planned motion: ' + name:<36} {statistics.median(ds):>10.2f} s")
     if ok_iters:

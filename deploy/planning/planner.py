@@ -71,6 +71,13 @@ class PlanConfig:
     check_step: float = 0.015
     carry_raise: tuple[float, ...] = (0.0, 0.15, 0.30)  #: m raised above the lift before
     #: the carry, tried in turn until the carried object clears the scene
+    #: rad the cup's axis may turn away from the lift's during the carry (None: any). The
+    #: drop pose keeps the lift's axis, but a joint-space move between the two swings it on
+    #: the way: in level-2 bins (twin, 10 scenes) a fifth of the carries turned it past 30
+    #: degrees and some past 140, and a 0.49 kg mug's seal bent to its break as its weight's
+    #: lever grew from 1 to 4 cm. Within the bound, a carry is what the lift has held
+    carry_tilt: float | None = 0.35
+    carry_step: float = 0.10  #: m between the waypoints of a carry kept at the lift's axis
     ik_seeds: int = 48
     seed: int = 0
     #: straight segments (approach, retreat, lift, raise, push) keep the torso where it is
@@ -414,6 +421,33 @@ class Planner:
         b = self._straight(a[-1], mid, p1, approach, depth - 1, fixed)
         return None if b is None else a + b
 
+    def axis_turn(self, traj: JointTrajectory, axis: np.ndarray) -> float:
+        """rad: the largest angle between the cup's axis along ``traj`` and ``axis``."""
+        x = self.kin.fk(traj.positions)[:, :3, 0]
+        return float(np.arccos(np.clip(x @ np.asarray(axis, float), -1.0, 1.0)).max())
+
+    def level_carry(self, q0, p0, p1, axis0, axis1) -> list[np.ndarray] | None:
+        """Joint waypoints from q0 (at p0) to p1 every :attr:`PlanConfig.carry_step` m
+        along the line, each solved on the previous one's branch with the cup's axis turned
+        evenly from ``axis0`` to ``axis1`` (the drop pose's, the same where the drop keeps
+        the lift's axis), so that the carry turns it no more than the two differ (None: a
+        waypoint out of reach)."""
+        p0, p1 = np.asarray(p0, float), np.asarray(p1, float)
+        a0, a1 = np.asarray(axis0, float), np.asarray(axis1, float)
+        angle = float(np.arccos(np.clip(a0 @ a1, -1.0, 1.0)))
+        n = max(1, int(np.ceil(np.linalg.norm(p1 - p0) / self.cfg.carry_step)))
+        out, q = [], q0
+        for s in np.linspace(0.0, 1.0, n + 1)[1:]:
+            if angle < 1e-6:
+                a = a0
+            else:  # slerp
+                a = (np.sin((1 - s) * angle) * a0 + np.sin(s * angle) * a1) / np.sin(angle)
+            q = self.solve(p0 + s * (p1 - p0), a / np.linalg.norm(a), q, local=True)
+            if q is None:
+                return None
+            out.append(q)
+        return out
+
     def sphere_centres(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(N,S,3) world centres and (N,S) radii of the arm's collision spheres at q (N,8)."""
         return arm_spheres(self.kin, q)
@@ -638,28 +672,47 @@ class Planner:
             if why:
                 return PlanFailure(f"{name}: {why}", time.perf_counter() - t0)
         why = None
-        for up in cfg.carry_raise:  # the lowest raise whose carry clears the scene, arm, object
+        # the lowest raise whose carry clears the scene, the arm and the object and keeps
+        # the cup within carry_tilt of the lift's axis; where none keeps it, the clear carry
+        # that turns it least
+        least: tuple[float, JointTrajectory, np.ndarray] | None = None
+        for up in cfg.carry_raise:
             r = []
             if up > 0:  # straight up from the top of the lift (planned only where needed)
                 r = self.straight(lift[-1], p_top, p_top + np.array([0.0, 0.0, up]), a)
                 if r is None:
                     continue
             top = r[-1] if r else lift[-1]
-            for route in self.routes(top, q_drop):  # direct, then through a hub
+            up_seg = [self.chain([lift[-1], *r], cfg.slow)] if r else []
+            routes = self.routes(top, q_drop)  # direct, then through a hub
+            if cfg.carry_tilt is not None:
+                # then along the line, the cup turned evenly from the lift's axis to the
+                # drop pose's, or, where that line leaves the reach, to pointing down
+                p_start = p_top + np.array([0.0, 0.0, up])
+                for a_end in (self.kin.fk(q_drop)[:3, 0], np.array([0.0, 0.0, -1.0])):
+                    level = self.level_carry(top, p_start, np.asarray(drop, float), a, a_end)
+                    if level is not None:
+                        routes.insert(1, [top, *level])
+                        break
+            for route in routes:
                 carry = self.chain(route, cfg.carry)
                 w = self.collides(carry, scene, False, target) or self.carried_hits(
                     carry, held_local, scene, target
                 )
-                if w is None:
-                    up_seg = [self.chain([lift[-1], *r], cfg.slow)] if r else []
-                    segs["place"] = JointTrajectory.concat([*up_seg, carry])
+                if w is not None:
+                    why = why or w  # the lowest raise's direct route is the reason reported
+                    continue
+                turn = 0.0 if cfg.carry_tilt is None else self.axis_turn(carry, a)
+                if least is None or turn < least[0]:
+                    least = (turn, JointTrajectory.concat([*up_seg, carry]), route[-1])
+                if cfg.carry_tilt is None or turn <= cfg.carry_tilt:
                     break
-                why = why or w  # the lowest raise's direct route is the reason reported
-            if segs["place"] is not None:
+            if least is not None and (cfg.carry_tilt is None or least[0] <= cfg.carry_tilt):
                 break
         why = why or "no raise above the lift is reachable"
-        if segs["place"] is None:
+        if least is None:
             return PlanFailure(f"place: {why}", time.perf_counter() - t0)
+        segs["place"], q_drop = least[1], least[2]  # the level carry ends on its own branch
         # back home from the drop point: checked like the rest (it passes the head)
         routes = self.routes(q_drop, q_home)
         segs["home"], why = self.first_clear(routes, lambda tr: self.collides(tr, None))

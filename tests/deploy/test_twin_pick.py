@@ -414,6 +414,40 @@ def test_carried_object_is_raised_clear_of_the_table(twin):
     assert isinstance(no_raise.plan_pick(*args, drop, None), PickPlan)  # nothing held: fine
 
 
+@pytest.mark.parametrize(
+    "xy, azimuth, bound",
+    [
+        # the drop pose keeps the lift's axis: the carry keeps it too
+        ((0.1, 0.15), 60, "carry_tilt"),
+        # the lift's axis is out of reach at the drop, which then points the cup down:
+        # the carry turns it no further than that (30 degrees)
+        ((-0.1, 0.15), 120, "down"),
+    ],
+)
+def test_the_carry_keeps_the_cup_as_the_lift_held_it(twin, xy, azimuth, bound):
+    """A joint-space carry between two poses of the same cup axis swung the axis 95-119
+    degrees on the way for these 30-degree grasps: a heavy object's weight then acts on a
+    lever the lift never tested."""
+    from deploy.planning.planner import PlanConfig
+
+    tilt, az = np.radians(30.0), np.radians(azimuth)
+    a = np.array([np.sin(tilt) * np.cos(az), np.sin(tilt) * np.sin(az), -np.cos(tilt)])
+    args = (twin.joint_positions(), twin.home, np.array([*xy, 0.04]))
+    rest = (frame_from_approach(a[None])[0], None, None, np.array(twin.cfg.drop_xyz), None)
+    turns = {}
+    for name, cfg in (("bounded", PlanConfig()), ("free", PlanConfig(carry_tilt=None))):
+        planner = Planner(twin.kinematics, twin.limits, cfg)
+        plan = planner.plan_pick(*args, *rest)
+        assert isinstance(plan, PickPlan), plan
+        turns[name] = np.degrees(planner.axis_turn(plan.segments["place"], a))
+        segs = list(plan.segments.values())
+        for s0, s1 in zip(segs[:-1], segs[1:], strict=True):  # home starts where it ended
+            assert np.allclose(s0.positions[-1], s1.positions[0], atol=1e-6)
+    limit = np.degrees(PlanConfig().carry_tilt) if bound == "carry_tilt" else 30.0 + 1.0
+    assert turns["bounded"] <= limit, turns
+    assert turns["free"] > 60.0, turns  # what the bound is for
+
+
 def test_a_prompt_naming_nothing_seen_is_refused_at_the_first_look(twin):
     from deploy.pick import NoMatchError, first_look
     from policy.segmentation import SegmenterConfig, get_segmenter
