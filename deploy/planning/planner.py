@@ -448,6 +448,21 @@ class Planner:
             out.append(q)
         return out
 
+    def _carry_routes(self, top, q_drop, p_start, drop, a):
+        """The carry's joint waypoints to try, in turn (made as asked for: the level carry
+        costs a dozen IK solves): direct; with :attr:`PlanConfig.carry_tilt`, along the
+        line, the cup turned evenly from the lift's axis ``a`` to the drop pose's, or,
+        where that line leaves the reach, to pointing down; then through each hub."""
+        routes = self.routes(top, q_drop)
+        yield routes[0]
+        if self.cfg.carry_tilt is not None:
+            for a_end in (self.kin.fk(q_drop)[:3, 0], np.array([0.0, 0.0, -1.0])):
+                level = self.level_carry(top, p_start, np.asarray(drop, float), a, a_end)
+                if level is not None:
+                    yield [top, *level]
+                    break
+        yield from routes[1:]
+
     def sphere_centres(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(N,S,3) world centres and (N,S) radii of the arm's collision spheres at q (N,8)."""
         return arm_spheres(self.kin, q)
@@ -684,17 +699,8 @@ class Planner:
                     continue
             top = r[-1] if r else lift[-1]
             up_seg = [self.chain([lift[-1], *r], cfg.slow)] if r else []
-            routes = self.routes(top, q_drop)  # direct, then through a hub
-            if cfg.carry_tilt is not None:
-                # then along the line, the cup turned evenly from the lift's axis to the
-                # drop pose's, or, where that line leaves the reach, to pointing down
-                p_start = p_top + np.array([0.0, 0.0, up])
-                for a_end in (self.kin.fk(q_drop)[:3, 0], np.array([0.0, 0.0, -1.0])):
-                    level = self.level_carry(top, p_start, np.asarray(drop, float), a, a_end)
-                    if level is not None:
-                        routes.insert(1, [top, *level])
-                        break
-            for route in routes:
+            p_start = p_top + np.array([0.0, 0.0, up])
+            for route in self._carry_routes(top, q_drop, p_start, drop, a):
                 carry = self.chain(route, cfg.carry)
                 w = self.collides(carry, scene, False, target) or self.carried_hits(
                     carry, held_local, scene, target
