@@ -90,6 +90,14 @@ class PickConfig:
     #: the others, those nearest the object's centre first (None: policy order only). Seals
     #: breaking during the lift were the most common failure in the bins
     moment_fraction: float | None = 0.7
+    #: a grasp with another object's observed surface within ``buried_radius`` m of it
+    #: (horizontally) more than ``buried_depth`` m above it is down in the pile
+    #: (:func:`buried`): such grasps are tried after the others of their group (None: no
+    #: such ordering). Of the 425 attempts of the level-2 Table III runs (twin, 10 scenes,
+    #: code d769a51), the 116 on such grasps picked 50 % and set 36 % down, slipping as the
+    #: neighbours dragged; the other 309 picked 83 % and set 7 % down
+    buried_radius: float = 0.08
+    buried_depth: float | None = 0.05
     #: how many head views an attempt takes, and where from (deploy.views)
     views: ViewConfig = field(default_factory=ViewConfig)
     #: an object whose grasps failed this many times is given up on (left where it is and
@@ -108,6 +116,11 @@ class PickConfig:
             raise ConfigError(
                 f"moment_fraction {self.moment_fraction}: a share of the cup's torque limit "
                 "> 0, or None to rank by the policy alone"
+            )
+        if not self.buried_radius > 0 or not (self.buried_depth is None or self.buried_depth >= 0):
+            raise ConfigError(
+                f"buried_radius {self.buried_radius} m, buried_depth {self.buried_depth} m: "
+                "the radius must be > 0 and the depth >= 0 (None: no ordering by depth)"
             )
         if self.give_up_after is not None and self.give_up_after < 1:
             raise ConfigError(
@@ -540,6 +553,33 @@ def weight_moments(grasps, points: dict[int, np.ndarray]) -> np.ndarray:
     return out
 
 
+def buried(
+    grasps, points: np.ndarray, instance: np.ndarray, radius: float, depth: float
+) -> np.ndarray:
+    """bool per grasp: another object's observed points (``instance`` > 0, not the grasp's
+    object) within ``radius`` m of the grasp's spot, horizontally (world frame, z up),
+    rise more than ``depth`` m above it: the spot is down in the pile, its object wedged
+    among neighbours that the lift drags on."""
+    from scipy.spatial import cKDTree
+
+    out = np.zeros(len(grasps), bool)
+    pts = np.asarray(points, float)
+    inst = np.asarray(instance)
+    obj = inst > 0
+    if not len(grasps) or not obj.any():
+        return out
+    pts, inst = pts[obj], inst[obj]
+    keys = np.floor(pts / 0.005).astype(np.int64)  # one point per 5 mm voxel
+    _, first = np.unique(keys, axis=0, return_index=True)
+    pts, inst = pts[first], inst[first]
+    tree = cKDTree(pts[:, :2])
+    for i, near in enumerate(tree.query_ball_point(grasps.position[:, :2], radius)):
+        near = np.asarray(near, np.int64)
+        near = near[inst[near] != grasps.object_id[i]]
+        out[i] = bool(len(near)) and float(pts[near, 2].max()) > grasps.position[i, 2] + depth
+    return out
+
+
 def order_for_picking(
     grasps,
     scores,
@@ -550,6 +590,7 @@ def order_for_picking(
     radius: float,
     moments: np.ndarray | None = None,
     moment_limit: float | None = None,
+    deep: np.ndarray | None = None,
     return_index: bool = False,
 ):
     """The ranked grasps in the order the loop tries them (``return_index``: their indices
@@ -558,9 +599,10 @@ def order_for_picking(
     grasp on the same object failed are dropped; objects that failed before
     go behind the others (fewest failures first), and objects with others on top of them
     (``load``, see :func:`loads`) behind the free ones; within each of those groups the
-    grasps whose weight moment (``moments``, N m, :func:`weight_moments`) exceeds
-    ``moment_limit`` go last, the smallest moment first; the policy's ranking is kept for
-    the rest."""
+    grasps down in the pile (``deep``, bool per grasp, :func:`buried`) go after the others,
+    and within those the grasps whose weight moment (``moments``, N m,
+    :func:`weight_moments`) exceeds ``moment_limit`` go last, the smallest moment first;
+    the policy's ranking is kept for the rest."""
     if len(grasps) == 0:
         return np.zeros(0, int) if return_index else (grasps, scores)
     keep = np.ones(len(grasps), bool)
@@ -580,7 +622,8 @@ def order_for_picking(
         over = m > moment_limit
         if over.any():  # by moment, after the rest
             rank[over] = len(idx) + m[over] / max(float(m[over].max()), 1e-12)
-    order = idx[np.lexsort((rank, over, loaded, n_fail))]
+    down = np.zeros(len(idx), bool) if deep is None else np.asarray(deep, bool)[idx]
+    order = idx[np.lexsort((rank, over, down, loaded, n_fail))]
     if return_index:
         return order
     return grasps.subset(order), scores[order]
@@ -1047,6 +1090,9 @@ def rank_views(looks: list[Look], fused: Fused, policy, cup, cfg: PickConfig, la
         radius=cup.radius,
         moments=weight_moments(ranked, fused.held) if limit is not None else None,
         moment_limit=limit,
+        deep=None
+        if cfg.buried_depth is None
+        else buried(ranked, fused.points, fused.inst, cfg.buried_radius, cfg.buried_depth),
         return_index=True,
     )
     left = set(np.unique(ranked.object_id[order]).tolist())

@@ -226,6 +226,50 @@ def test_failed_spots_are_not_tried_again():
     assert list(ordered.object_id) == [1, 1, 2, 2]
 
 
+def test_grasps_down_in_the_pile_are_tried_after_those_on_top():
+    from deploy.pick import PickConfig, buried, order_for_picking
+    from sim.errors import ConfigError
+
+    # a low slab (object 1, top at 2 cm) beside a tall block (object 2, top at 10 cm, its
+    # side 5 cm from the slab's first spot) and far from it a lone cube (object 3, 3 cm)
+    rng = np.random.default_rng(0)
+    slab = np.c_[rng.uniform(-0.06, 0.0, (400, 2)), np.full(400, 0.02)]
+    tall = np.c_[
+        rng.uniform(0.05, 0.09, (400, 1)),
+        rng.uniform(-0.03, 0.03, (400, 1)),
+        rng.uniform(0.0, 0.10, (400, 1)),
+    ]
+    cube = np.c_[rng.uniform(0.5, 0.53, (200, 2)), np.full(200, 0.03)]
+    pts = np.concatenate([slab, tall, cube])
+    inst = np.repeat([1, 2, 3], [400, 400, 200])
+    rot = np.tile(np.eye(3), (4, 1, 1))
+    g = Grasps(
+        [1, 1, 2, 3],
+        [[0.0, 0.0, 0.02], [-0.06, -0.06, 0.02], [0.07, 0.0, 0.10], [0.51, 0.51, 0.03]],
+        rot,
+    )
+    deep = buried(g, pts, inst, radius=0.08, depth=0.05)
+    # the slab's spot 5 cm from the block is down (8 cm below its top); the slab's far
+    # corner (11 cm from the block) is not, nor the block's own top (its own points do
+    # not count) nor the lone cube
+    assert list(deep) == [True, False, False, False]
+    assert list(buried(g, pts, inst, radius=0.08, depth=0.09)) == [False] * 4
+    assert (
+        list(buried(g, pts, np.where(inst == 2, 0, inst), radius=0.08, depth=0.05)) == [False] * 4
+    )  # unlabelled points (the table, the bin) are not neighbours
+    s = np.array([0.9, 0.8, 0.7, 0.6])
+    _, s_order = order_for_picking(g, s, [], radius=0.015, deep=deep)
+    assert list(s_order) == [0.8, 0.7, 0.6, 0.9]  # the buried spot last
+    # loads and failures still come first: a buried spot on a free object goes before
+    # any spot of a loaded one
+    _, s_load = order_for_picking(g, s, [], load={2: 50}, radius=0.015, deep=deep)
+    assert list(s_load) == [0.8, 0.6, 0.9, 0.7]
+    with pytest.raises(ConfigError, match="buried_radius"):
+        PickConfig(buried_radius=0.0)
+    with pytest.raises(ConfigError, match="buried_depth"):
+        PickConfig(buried_depth=-0.01)
+
+
 def test_heavy_objects_are_tried_near_their_centre_first():
     from deploy.pick import PickConfig, order_for_picking, weight_moments
     from sim.errors import ConfigError
