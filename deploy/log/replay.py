@@ -6,6 +6,8 @@ A truncated or corrupt log replays what is intact and says where it stopped.
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 
 from deploy.log.trial_log import TrialLogError, read_trials
@@ -179,6 +181,12 @@ def _re_execute(twin, planner, rec, pick_cfg) -> bool | None:
     ).success
 
 
+#: pick and plan settings added after logs were first written whole, with the value that
+#: does what those runs did (a missing key would read today's default instead)
+LEGACY_PICK = {"buried_depth": None}  # no ordering by depth in the pile before 2026-12-24
+LEGACY_PLAN = {"carry_tilt": None}  # carries not bounded in the cup's turn before 2026-12-24
+
+
 def logged_run(meta: dict, path):
     """The run's :class:`deploy.pick.RunConfig`: logged whole since the robot-boundary
     change; from older logs, what they logged (the twin config, some pick settings)."""
@@ -188,7 +196,14 @@ def logged_run(meta: dict, path):
     from policy.segmentation.base import SegmenterConfig
 
     if "run" in meta:
-        return RunConfig.from_dict(meta["run"], f"{path}: run")
+        run = json.loads(json.dumps(meta["run"]))  # a copy, the legacy settings filled in
+        pick = run.get("pick") or {}
+        for key, value in LEGACY_PICK.items():
+            pick.setdefault(key, value)
+        plan = pick.get("plan") or {}
+        for key, value in LEGACY_PLAN.items():
+            plan.setdefault(key, value)
+        return RunConfig.from_dict(run, f"{path}: run")
     twin = None
     if "twin" in meta:
         t = dict(meta["twin"])

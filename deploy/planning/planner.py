@@ -28,6 +28,7 @@ from deploy.robot.description import RobotDescription
 from deploy.robot.fetch_model import FETCH
 from deploy.robot.workspace import Workspace
 from deploy.types import JointTrajectory
+from sim.errors import ConfigError
 from sim.suction.cup import CupSpec
 
 #: link -> (sphere offsets along the link's x axis (m), radius (m)): the description's
@@ -94,6 +95,14 @@ class PlanConfig:
         (-0.15, -0.20, 0.45),
         (-0.15, 0.20, 0.45),
     )
+
+    def __post_init__(self):
+        if self.carry_tilt is not None and not 0.0 <= self.carry_tilt <= np.pi:
+            raise ConfigError(
+                f"carry_tilt {self.carry_tilt} rad: must be in [0, pi], or None for any turn"
+            )
+        if not self.carry_step > 0:
+            raise ConfigError(f"carry_step {self.carry_step} m: must be > 0")
 
 
 class CollisionScene:
@@ -435,6 +444,8 @@ class Planner:
         p0, p1 = np.asarray(p0, float), np.asarray(p1, float)
         a0, a1 = np.asarray(axis0, float), np.asarray(axis1, float)
         angle = float(np.arccos(np.clip(a0 @ a1, -1.0, 1.0)))
+        if angle > np.pi - 1e-3:  # opposite axes: no one way to turn between them
+            return None
         n = max(1, int(np.ceil(np.linalg.norm(p1 - p0) / self.cfg.carry_step)))
         out, q = [], q0
         for s in np.linspace(0.0, 1.0, n + 1)[1:]:
@@ -456,7 +467,9 @@ class Planner:
         routes = self.routes(top, q_drop)
         yield routes[0]
         if self.cfg.carry_tilt is not None:
-            for a_end in (self.kin.fk(q_drop)[:3, 0], np.array([0.0, 0.0, -1.0])):
+            a_drop, down = self.kin.fk(q_drop)[:3, 0], np.array([0.0, 0.0, -1.0])
+            ends = [a_drop] if a_drop @ down > 1.0 - 1e-6 else [a_drop, down]
+            for a_end in ends:
                 level = self.level_carry(top, p_start, np.asarray(drop, float), a, a_end)
                 if level is not None:
                     yield [top, *level]
@@ -690,7 +703,20 @@ class Planner:
         # the lowest raise whose carry clears the scene, the arm and the object and keeps
         # the cup within carry_tilt of the lift's axis; where none keeps it, the clear carry
         # that turns it least
-        least: tuple[float, JointTrajectory, np.ndarray] | None = None
+        bound = None
+        if cfg.carry_tilt is not None:
+            # a drop pose with the cup pointing down (the lift's axis out of reach there)
+            # sets the least turn any carry can make
+            a_drop = self.kin.fk(q_drop)[:3, 0]
+            least_turn = float(np.arccos(np.clip(a @ a_drop, -1.0, 1.0)))
+            bound = max(cfg.carry_tilt, least_turn + np.radians(1.0))
+
+        def home_from(q):
+            """The way home from the drop point, checked like the rest (it passes the head)."""
+            return self.first_clear(self.routes(q, q_home), lambda tr: self.collides(tr, None))
+
+        # (turn, place segment, where it ends, the way home from there where not q_drop)
+        least: tuple[float, JointTrajectory, np.ndarray, JointTrajectory | None] | None = None
         for up in cfg.carry_raise:
             r = []
             if up > 0:  # straight up from the top of the lift (planned only where needed)
@@ -708,22 +734,26 @@ class Planner:
                 if w is not None:
                     why = why or w  # the lowest raise's direct route is the reason reported
                     continue
-                turn = 0.0 if cfg.carry_tilt is None else self.axis_turn(carry, a)
+                home = None
+                if route[-1] is not q_drop:  # a level carry ends on its own branch
+                    home, _ = home_from(route[-1])
+                    if home is None:
+                        continue
+                turn = 0.0 if bound is None else self.axis_turn(carry, a)
                 if least is None or turn < least[0]:
-                    least = (turn, JointTrajectory.concat([*up_seg, carry]), route[-1])
-                if cfg.carry_tilt is None or turn <= cfg.carry_tilt:
+                    least = (turn, JointTrajectory.concat([*up_seg, carry]), route[-1], home)
+                if bound is None or turn <= bound:
                     break
-            if least is not None and (cfg.carry_tilt is None or least[0] <= cfg.carry_tilt):
+            if least is not None and (bound is None or least[0] <= bound):
                 break
         why = why or "no raise above the lift is reachable"
         if least is None:
             return PlanFailure(f"place: {why}", time.perf_counter() - t0)
-        segs["place"], q_drop = least[1], least[2]  # the level carry ends on its own branch
-        # back home from the drop point: checked like the rest (it passes the head)
-        routes = self.routes(q_drop, q_home)
-        segs["home"], why = self.first_clear(routes, lambda tr: self.collides(tr, None))
+        segs["place"], q_drop, segs["home"] = least[1], least[2], least[3]
         if segs["home"] is None:
-            return PlanFailure(f"home: {why}", time.perf_counter() - t0)
+            segs["home"], why = home_from(q_drop)
+            if segs["home"] is None:
+                return PlanFailure(f"home: {why}", time.perf_counter() - t0)
         key = dict(pre=q_pre, contact=approach[-1], lift=lift[-1], drop=q_drop)
         return PickPlan(segs, key, time.perf_counter() - t0)
 

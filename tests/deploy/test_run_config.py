@@ -101,3 +101,21 @@ def test_the_camera_calibration_is_logged_whole_and_rebuilt():
     bad = dict(back.camera_calibration, format="sim-suction-calibration/9")
     with pytest.raises(ConfigError, match="cal.yaml: format"):
         calibration_from_data(bad, "cal.yaml")
+
+
+def test_a_log_written_before_a_setting_existed_replays_as_it_ran():
+    run = _run()
+    data = json.loads(json.dumps(run.to_dict()))
+    assert logged_run({"run": data}, "x.mcap") == run  # written today: as logged
+    del data["pick"]["buried_depth"], data["pick"]["plan"]["carry_tilt"]
+    old = logged_run({"run": data}, "x.mcap")
+    # before 2026-12-24 the loop did not order grasps by depth, nor bound the carry's turn
+    assert old.pick.buried_depth is None and old.pick.plan.carry_tilt is None
+    assert old.pick.buried_radius == run.pick.buried_radius
+
+
+def test_bad_carry_bounds_are_refused():
+    with pytest.raises(ConfigError, match="carry_tilt"):
+        PlanConfig(carry_tilt=-0.1)
+    with pytest.raises(ConfigError, match="carry_step"):
+        PlanConfig(carry_step=0.0)
