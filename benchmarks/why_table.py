@@ -16,7 +16,9 @@ where the summaries have them. Where the summaries have them (twin runs since 20
 objects left, how many could be sealed as they lay on their exact mesh
 (``left_sealable``, :func:`sim.annotate.sealable_spots`) and how many the last frame
 showed; for the failed attempts, the medians of the held object's true mass, its weight
-moment about the contact (mass x g x lever) and the lift's peak seal strain.
+moment about the contact (mass x g x lever) and the lift's peak seal strain; and (runs since
+2026-12-24) how many attempts of each outcome were on spots down in the pile
+(:func:`deploy.pick.buried`).
 """
 
 from __future__ import annotations
@@ -47,6 +49,7 @@ def main() -> None:
     for level_dir in sorted(p for p in args.root.iterdir() if p.is_dir()):
         fails, left, sealable, seen = Counter(), Counter(), Counter(), Counter()
         physics: dict[str, list[tuple[float, float, float]]] = {}
+        pile: dict[str, Counter] = {}  # attempts by outcome: spot buried or not
         times: dict[str, list[float]] = {}
         scenes = attempts = picked = objects = nudges = 0
         off_table = 0  # objects neither picked nor left on the table (twin, since nudges)
@@ -62,6 +65,9 @@ def main() -> None:
             off_table += len(r.get("knocked_off", []))
             fails.update(a["reason"] for a in r["per_attempt"] if not a["success"])
             for a in r["per_attempt"]:
+                if a.get("pile") is not None:  # runs since 2026-12-24
+                    key = "ok" if a["success"] else a["reason"]
+                    pile.setdefault(key, Counter())[a["pile"]["buried"]] += 1
                 truth, lift = a.get("truth") or {}, a.get("lift") or {}
                 if truth:
                     key = "ok" if a["success"] else a["reason"]
@@ -108,6 +114,13 @@ def main() -> None:
             for k, rows in sorted(physics.items(), key=lambda kv: -len(kv[1])):
                 m, mo, pk = (statistics.median(x) for x in zip(*rows, strict=True))
                 print(f"| {k} | {len(rows)} | {m:.2f} | {mo:.3f} | {pk:.2f} |")
+        if pile:
+            print(
+                "\n| attempts by spot (`deploy.pick.buried`) | down in the pile | on top |"
+                "\n| --- | ---: | ---: |"
+            )
+            for k, c in sorted(pile.items(), key=lambda kv: -sum(kv[1].values())):
+                print(f"| {k} | {c[True]} | {c[False]} |")
         with_oracle = sum(sealable.values()) + sum(seen.values()) > 0
         head = " sealable as it lies | in the last frame |" if with_oracle else ""
         print(

@@ -475,6 +475,7 @@ def run_picks(
                 timings=a.timings,
                 lift=a.details.get("lift"),
                 truth=a.details.get("truth"),
+                pile=a.details.get("pile"),
             )
             for a in res.attempts
         ],

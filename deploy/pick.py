@@ -831,6 +831,18 @@ def attempt(
         details=dict(
             base.pop("details", {}),
             lift=dict(peak_strain=outcome.peak_strain),
+            # whether the spot was down in the pile (:func:`buried`), for the why table
+            pile=dict(
+                buried=bool(
+                    buried(
+                        grasps.subset([chosen]),
+                        found.points,
+                        found.inst,
+                        cfg.buried_radius,
+                        0.05 if cfg.buried_depth is None else cfg.buried_depth,
+                    )[0]
+                )
+            ),
             **(dict(truth=truth) if truth else {}),
         ),
         **base,

@@ -118,6 +118,8 @@ def test_seal_broken_mid_lift_is_detected_and_logged(tmp_path):
     assert a.details["truth"]["mass"] == pytest.approx(6.0)
     assert 0 <= a.details["truth"]["lever"] < 0.1
     assert a.details["lift"]["peak_strain"] > 0.95
+    # level-1 objects lie apart on the table: no spot is down in a pile
+    assert all(x.details["pile"] == {"buried": False} for x in res.attempts if x.chosen >= 0)
     # every object left is checked on its exact mesh: level-1 solids lying free seal
     assert set(res.left_sealable) == set(res.remaining)
     assert all(n > 0 for n in res.left_sealable.values()), res.left_sealable
