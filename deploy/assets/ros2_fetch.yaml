@@ -35,6 +35,9 @@ server_timeout_s: 10.0  # wait for an action server / goal acceptance
 result_margin_s: 5.0  # wait for a result this long beyond the trajectory's duration
 tf_timeout_s: 1.0
 vacuum_state_timeout_s: 2.0
+# wall s a trajectory waits for the joint state to reach its first point (the arm settling
+# after the goal before, its last joint states in flight) before it is refused as not starting here
+start_wait_s: 2.0
 
 # The head camera's depth noise model (sim.depth_model) the policies estimate surfaces with.
 depth_model: carmine

@@ -95,6 +95,10 @@ class Ros2Config:
     result_margin_s: float = 5.0
     tf_timeout_s: float = 1.0
     vacuum_state_timeout_s: float = 2.0
+    #: wall s a trajectory waits for the joint state to come within the start tolerance of
+    #: its first point before it is refused: the arm settling after the goal before, and
+    #: the joint states still on their way when its result arrived
+    start_wait_s: float = 2.0
     #: the head camera's depth noise model (sim.depth_model) the policies estimate the
     #: surface with: "carmine" for a Fetch's PrimeSense Carmine 1.09
     depth_model: str = "carmine"
@@ -849,13 +853,29 @@ class Ros2Fetch:
     def execute(self, traj: JointTrajectory, until=None) -> ExecResult:
         """Run ``traj`` (arm + torso) on the controller; refused (completed=False, nothing
         sent) where the twin refuses it: :func:`deploy.planning.limits.check_trajectory` against
-        the robot description, from the current joint state. ``until`` is polled every
+        the robot description, from the current joint state (waited for up to
+        ``start_wait_s`` to reach the trajectory's start). ``until`` is polled every
         20 ms while the goal runs; once it is True the goal is cancelled."""
         try:
-            check_trajectory(traj, self.limits, start=self.joint_positions())
+            check_trajectory(traj, self.limits, start=self._state_near(traj.positions[0]))
         except LimitError as e:
             return ExecResult(empty_trajectory(traj.joint_names), completed=False, reason=str(e))
         return self._send(self._arm, traj, until)
+
+    def _state_near(self, q: np.ndarray) -> np.ndarray:
+        """The joint state, as soon as it is within the start tolerance of ``q``, or the
+        latest one after ``start_wait_s``. A result can arrive before the last joint states of
+        its goal are read (another topic, another callback), and the arm still settles on
+        the goal's last point: read right after a result, the twin node's arm was 0.02-0.06
+        rad from it (a refused approach in the ROS pick test), the direct twin's, read in
+        step, 0.002."""
+        deadline = time.monotonic() + self.cfg.start_wait_s
+        while True:
+            now = self.joint_positions()
+            gap = np.abs(now - q).max()
+            if gap <= self.limits.start_tolerance or time.monotonic() > deadline:
+                return now
+            time.sleep(0.01)
 
     def head_positions(self) -> np.ndarray:
         """The head's (pan, tilt) from /joint_states, rad."""

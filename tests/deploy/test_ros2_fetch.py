@@ -276,13 +276,16 @@ class _Offline(Ros2Fetch):
     """Ros2Fetch's own ``execute`` with no ROS graph: at a fixed joint state, sending
     nothing (what reaches the controller is the live tests' business)."""
 
-    def __init__(self, q):
+    def __init__(self, q, start_wait_s: float = 0.0):
         self.description, self.limits = FETCH, FETCH.limits()
         self.joint_names, self._q, self.sent = list(FETCH.arm_joints), q, []
         self._arm = None  # the arm controller's action client
+        self.cfg = Ros2Config(start_wait_s=start_wait_s)
+        self.reads = 0
 
     def joint_positions(self):
-        return self._q
+        self.reads += 1
+        return self._q(self.reads) if callable(self._q) else self._q
 
     def _send(self, client, traj, until=None):
         self.sent.append(traj)
@@ -324,6 +327,26 @@ def test_ros2fetch_refuses_exactly_what_the_twin_refuses():
         res = robot.execute(traj)
         assert not res.completed and res.reason == str(e.value) and len(res.executed) == 0
     assert len(robot.sent) == 1  # nothing refused was sent
+
+
+def test_a_trajectory_waits_for_the_arm_to_reach_its_start():
+    """Joint states that reach the trajectory's first point within start_wait_s (the arm
+    settling, states in flight when the last result came): sent; still off after it:
+    refused, naming the gap, nothing sent."""
+    q0 = np.array(FETCH.tuck)
+    t = np.linspace(0.0, 1.0, 11)
+    z = np.zeros((11, 8))
+    traj = JointTrajectory(list(FETCH.arm_joints), t, np.tile(q0, (11, 1)), z, z)
+    off = q0 + np.r_[0.0, 0.08, np.zeros(6)]  # 0.08 rad: past the 0.05 tolerance
+
+    settling = _Offline(lambda k: off if k < 5 else q0, start_wait_s=5.0)
+    res = settling.execute(traj)
+    assert res.completed and len(settling.sent) == 1 and settling.reads >= 5
+
+    stuck = _Offline(off, start_wait_s=0.05)
+    res = stuck.execute(traj)
+    assert not res.completed and "starts 0.0800 from the current shoulder_pan_joint" in res.reason
+    assert stuck.sent == [] and stuck.reads > 1  # it read again before refusing
 
 
 def test_interpret_result():

@@ -62,8 +62,13 @@ def test_pick_all_over_ros2_matches_the_direct_twin(tmp_path, monkeypatch):
     # so its frames carry other noise draws and the objects have settled longer
     # (without the twin's truth the ROS run cannot know the table is clear: a leftover
     # fragment the segmenter still sees may end it with "no grasp" instead)
-    assert ros["successes"] == OBJECTS, ros
-    assert ros["cleared"] or ros["stopped"].startswith(("no grasp", "plan failed")), ros
+    why = {
+        "stopped": ros["stopped"],
+        "attempts": [(a["object_id"], a["reason"]) for a in ros["per_attempt"]],
+        "nudges": ros["nudges"],
+    }
+    assert ros["successes"] == OBJECTS, why
+    assert ros["cleared"] or ros["stopped"].startswith(("no grasp", "plan failed")), why
     assert ros["robot"] == "ros2" and ros_log.metadata["run"]["robot"] == "ros2"
     assert ros_log.metadata["run"]["twin"] is None  # nothing but the robot's sensors
     # the same log structure: topics (but the renderer's masks, which only the twin has),
