@@ -43,7 +43,9 @@ def scene(
         "mix", callback=_level, help="Difficulty level of the objects: 1, 2, 3 or mix."
     ),
     objects: str = typer.Option(
-        "procedural", help="procedural | pybullet | a folder of OBJ/STL/PLY/GLB meshes."
+        "procedural",
+        help="procedural | pybullet | pybullet:A-B (random_urdfs A..B) | a folder of "
+        "OBJ/STL/PLY/GLB meshes.",
     ),
     size_min: float = typer.Option(
         0.05,
@@ -191,7 +193,9 @@ def dataset(
     cup: str = typer.Option(
         "bellows_15mm", help="Cup preset (bellows_15mm, bellows_25mm) or a YAML file."
     ),
-    objects: str = typer.Option("procedural", help="procedural | pybullet | a folder of meshes."),
+    objects: str = typer.Option(
+        "procedural", help="procedural | pybullet | pybullet:A-B (random_urdfs A..B) | a folder."
+    ),
     num_objects: str = typer.Option(
         "1-20",
         callback=_check_range,

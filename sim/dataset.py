@@ -127,10 +127,11 @@ def check_user_objects(cfg: DatasetConfig) -> None:
     """For a folder of meshes: load it once here, so that a folder with no usable mesh (or
     none of ``cfg.level``) is refused before the run instead of failing every scene. The
     shipped sources hold every level and need no check."""
-    if cfg.objects in ("procedural", "pybullet"):
-        return
     from sim.errors import NoValidObjectsError
-    from sim.objects.library import load_library
+    from sim.objects.library import load_library, shipped_source
+
+    if shipped_source(cfg.objects):
+        return
 
     lib = load_library(cfg.objects)
     if cfg.level != "mix" and not any(s.level == int(cfg.level) for s in lib):
@@ -151,7 +152,9 @@ def _flat(d: dict, prefix: str = "") -> dict:
 
 def _objects_key(objects: str) -> str:
     # a folder is recorded by absolute path: the same folder named from another cwd
-    if objects in ("procedural", "pybullet"):
+    from sim.objects.library import shipped_source
+
+    if shipped_source(objects):
         return objects
     return str(Path(objects).resolve())
 

@@ -144,13 +144,43 @@ def procedural_library(seed: int = 0, per_category: int = 3, levels=(1, 2, 3)) -
     return out
 
 
-def pybullet_library(limit: int | None = None) -> list[ObjectSpec]:
-    """The 1000 procedurally made objects that ship in ``pybullet_data/random_urdfs``."""
+#: how many objects ``pybullet_data/random_urdfs`` holds (numbered 000-999)
+PYBULLET_OBJECTS = 1000
+
+
+def pybullet_ids(objects: str) -> range | None:
+    """The ``random_urdfs`` numbers an object source names: all of them for ``pybullet``,
+    A to B (inclusive) for ``pybullet:A-B`` (a split: train on one range, evaluate on
+    objects never trained on); None for any other source."""
+    if objects == "pybullet":
+        return range(PYBULLET_OBJECTS)
+    if not objects.startswith("pybullet:"):
+        return None
+    m = re.fullmatch(r"pybullet:(\d+)-(\d+)", objects)
+    if m is None or not int(m[1]) <= int(m[2]) < PYBULLET_OBJECTS:
+        raise NoValidObjectsError(
+            f"--objects {objects}: give pybullet:A-B with 0 <= A <= B <= "
+            f"{PYBULLET_OBJECTS - 1} (random_urdfs numbers), e.g. pybullet:0-799"
+        )
+    return range(int(m[1]), int(m[2]) + 1)
+
+
+def shipped_source(objects: str) -> bool:
+    """True for the sources that ship with the packages (every level, nothing to check)."""
+    return objects == "procedural" or pybullet_ids(objects) is not None
+
+
+def pybullet_library(limit: int | None = None, ids: range | None = None) -> list[ObjectSpec]:
+    """The 1000 procedurally made objects that ship in ``pybullet_data/random_urdfs``
+    (with ``ids``, only those numbers; ``limit``: the first that many)."""
     import pybullet_data
 
     root = Path(pybullet_data.getDataPath()) / "random_urdfs"
     out = []
-    for urdf in sorted(root.glob("*/*.urdf"))[:limit]:
+    urdfs = sorted(root.glob("*/*.urdf"))
+    if ids is not None:
+        urdfs = [u for u in urdfs if u.stem.isdigit() and int(u.stem) in ids]
+    for urdf in urdfs[:limit]:
         text = urdf.read_text()
         scale = re.search(r'<mesh filename="([^"]+)" scale="([^"]+)"', text)
         rgba = re.search(r'<color rgba="([^"]+)"', text)
@@ -261,22 +291,23 @@ def folder_library(
 
 def check_objects_source(objects: str, option: str = "--objects") -> None:
     """Refuse an object source that cannot work, before any scene is made: not
-    ``procedural``, ``pybullet`` (with ``pybullet_data`` installed) nor an existing folder."""
+    ``procedural``, ``pybullet`` or ``pybullet:A-B`` (with ``pybullet_data`` installed) nor
+    an existing folder."""
     if objects == "procedural":
         return
-    if objects == "pybullet":
+    if pybullet_ids(objects) is not None:
         import importlib.util
 
         if importlib.util.find_spec("pybullet_data") is None:
             raise NoValidObjectsError(
-                f"{option} pybullet needs the pybullet_data package: pip install pybullet"
+                f"{option} {objects} needs the pybullet_data package: pip install pybullet"
             )
         return
     folder = Path(objects)
     if not folder.exists():
         raise NoValidObjectsError(
             f"{option} {objects}: not a directory of meshes (no such folder); "
-            "give procedural, pybullet or a folder of meshes"
+            "give procedural, pybullet, pybullet:A-B or a folder of meshes"
         )
     if not folder.is_dir():
         raise NoValidObjectsError(
@@ -286,9 +317,10 @@ def check_objects_source(objects: str, option: str = "--objects") -> None:
 
 
 def load_library(objects: str = "procedural", seed: int = 0, **kw) -> list[ObjectSpec]:
-    """``procedural`` | ``pybullet`` | a folder of meshes."""
+    """``procedural`` | ``pybullet`` | ``pybullet:A-B`` | a folder of meshes."""
     if objects == "procedural":
         return procedural_library(seed=seed, per_category=kw.get("per_category", 3))
-    if objects == "pybullet":
-        return pybullet_library(limit=kw.get("limit"))
+    ids = pybullet_ids(objects)
+    if ids is not None:
+        return pybullet_library(limit=kw.get("limit"), ids=ids)
     return folder_library(objects, size_range=kw.get("size_range", (0.05, 0.15)), seed=seed)

@@ -82,3 +82,21 @@ def test_pybullet_objects_load():
         assert 0.005 < np.max(s.mesh.extents) < 0.3
         assert s.source.startswith("pybullet:")
         assert s.level in (1, 2, 3)
+
+
+def test_pybullet_objects_split_by_number():
+    """pybullet:A-B draws only random_urdfs A..B, so that a network trained on one range
+    is evaluated on objects it never saw; a bad range is a clear error."""
+    from sim.errors import NoValidObjectsError
+    from sim.objects.library import check_objects_source, load_library, pybullet_ids
+
+    assert pybullet_ids("pybullet") == range(1000)
+    assert pybullet_ids("pybullet:800-999") == range(800, 1000)
+    assert pybullet_ids("procedural") is None and pybullet_ids("/data/meshes") is None
+    held_out = load_library("pybullet:995-999")
+    numbers = sorted(int(s.source.rsplit("/", 1)[1]) for s in held_out)
+    assert numbers and numbers[0] >= 995 and numbers[-1] <= 999
+    check_objects_source("pybullet:0-799")
+    for bad in ("pybullet:800-", "pybullet:900-800", "pybullet:0-1000", "pybullet:a-b"):
+        with pytest.raises(NoValidObjectsError, match="pybullet:A-B"):
+            load_library(bad)
