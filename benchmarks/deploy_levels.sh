@@ -2,7 +2,8 @@
 # The paper's Table III in the twin: pick-all runs per clutter level and policy, one MCAP
 # log per scene, then `deploy report` per policy. The levels are the paper's real-robot
 # presets: level1 = 20 primitive objects on the table, level2 = 40 objects in a bin,
-# mix = 60 objects in a bin (`deploy pick-all --preset`).
+# mix = 60 objects of levels 1 and 2 in a bin, reported as level 1+2 (`deploy pick-all
+# --preset`; until 2026-12-24 the mix drew level 3 as well).
 # Usage: bash benchmarks/deploy_levels.sh [SCENES_L1] [SCENES_L2] [SCENES_MIX] [POLICIES] [SENSING] [SEGMENTER]
 #   SENSING: realistic (default: Carmine depth + calibration error, as a real Fetch) | ideal
 #   (exact depth, exact calibration) | calibrated (realistic, the camera calibrated in the

@@ -13,6 +13,7 @@ from deploy.nudge import NudgeConfig
 from sim.cli_common import fail as _fail
 from sim.cli_common import run_app, setup_logging
 from sim.errors import ConfigError, OutputPathError, SimError
+from sim.levels import LEVEL_CHOICES, level_numbers
 
 app = typer.Typer(add_completion=False, no_args_is_help=True, help="Sim-Suction deployment.")
 log = logging.getLogger("deploy")
@@ -35,12 +36,13 @@ ROBOTS = ("auto", "sim", "ros2")
 #: s that --robot auto waits for a Fetch's arm controller to answer on the ROS 2 graph
 AUTO_TIMEOUT_S = 2.0
 #: the paper's real-robot protocol (Table III): objects and level per clutter level
-TWIN_PRESETS = {"level1": (20, "1"), "level2": (40, "2"), "mix": (60, "mix")}
+#: Table III's scenes: 20 level-1 objects on the table, 40 level-2 in a bin, and the mixed
+#: bin of 60 drawn from levels 1 and 2 (the paper's real objects: it left level 3 out)
+TWIN_PRESETS = {"level1": (20, "1"), "level2": (40, "2"), "mix": (60, "1+2")}
 #: the object screen of the presets (sim.objects.screen): as the paper's experimenters chose
 #: household objects their cup could pick, a preset draws only models the cup can pick alone
 #: in at least half of their resting poses (``--screen 0``: every model of the level)
 PRESET_SCREEN = 0.5
-LEVELS = ("1", "2", "3", "mix")
 MAX_OBJECTS = 200  #: more than a table (or the clutter generator) holds
 VIDEO_SUFFIXES = (".mp4",)  #: what the twin's OpenCV mp4v writer produces
 
@@ -81,8 +83,8 @@ def check_run(
             )
         if video is not None:
             raise ConfigError("--video records the twin's overview camera: not with --robot ros2")
-    if level not in LEVELS:
-        raise ConfigError(f"--level {level!r}: choose one of {', '.join(LEVELS)}")
+    if level_numbers(level) is None:
+        raise ConfigError(f"--level {level!r}: choose {LEVEL_CHOICES}")
     if not 1 <= num_objects <= MAX_OBJECTS:
         raise ConfigError(f"--num-objects {num_objects}: choose 1 to {MAX_OBJECTS}")
     if seed < 0:
@@ -507,13 +509,14 @@ _ROS_CONFIG_HELP = "ROS 2 interface names and timeouts (YAML over deploy/assets/
 _WORKSPACE_HELP = "Where the table is for a real robot (default deploy/assets/workspace.yaml)."
 _POLICY_HELP = "analytic | baseline | dexnet | pointnet (the learned one)."
 _CHECKPOINT_HELP = "pointnet's network (default: the shipped checkpoint)."
-_LEVEL_HELP = "Object level 1, 2, 3 or mix (2, 3, mix: in a bin)."
+_LEVEL_HELP = f"Object level: {LEVEL_CHOICES} (all but 1: in a bin)."
 _ATTEMPTS_HELP = "Attempt budget (default: 2 x objects + 3; 0: no attempt, nothing moves)."
 _GIVE_UP_HELP = "Leave an object after this many failed grasps on it (0: never)."
 _LOG_HELP = "Write every attempt to this MCAP file (an existing one only with --overwrite)."
 _PRESET_HELP = (
     "The paper's real-robot protocol: level1 (20 primitive objects on the table), level2 "
-    "(40 objects in a bin), mix (60 in a bin); sets --num-objects and --level."
+    "(40 objects in a bin), mix (60 of levels 1 and 2 in a bin: --level 1+2); sets "
+    "--num-objects and --level."
 )
 _SCREEN_HELP = (
     "Twin objects: draw only models the cup can pick alone in at least this share of "
@@ -774,8 +777,8 @@ def twin_node(
     from deploy.robot.twin import CalibrationError, TwinConfig
     from deploy.ros.twin_node import TwinNodeConfig, serve_twin
 
-    if level not in LEVELS:
-        _fail(ConfigError(f"--level {level!r}: choose one of {', '.join(LEVELS)}"))
+    if level_numbers(level) is None:
+        _fail(ConfigError(f"--level {level!r}: choose {LEVEL_CHOICES}"))
     twin_cfg = TwinConfig(
         seed=scene,
         num_objects=num_objects,

@@ -15,8 +15,9 @@ import typer
 from sim.cli_common import fail as _fail
 from sim.cli_common import run_app, setup_logging
 from sim.errors import OutputPathError, SimError
+from sim.levels import LEVEL_CHOICES, level_numbers
 from sim.objects.library import MAX_EXTENT_M, MIN_EXTENT_M
-from sim.scene_dir import LEVELS, MAX_OBJECTS, MAX_VIEWS, MAX_VOXEL, MIN_VOXEL
+from sim.scene_dir import MAX_OBJECTS, MAX_VIEWS, MAX_VOXEL, MIN_VOXEL
 
 app = typer.Typer(add_completion=False, no_args_is_help=True, help="Sim-Suction simulated world.")
 
@@ -26,8 +27,8 @@ def _setup_logging(verbose: bool) -> None:
 
 
 def _level(value: str) -> str:
-    if value not in LEVELS:
-        raise typer.BadParameter(f"{value!r}: give one of {', '.join(LEVELS)}")
+    if level_numbers(value) is None:
+        raise typer.BadParameter(f"{value!r}: give {LEVEL_CHOICES}")
     return value
 
 
@@ -40,7 +41,7 @@ def scene(
         10, "--num-objects", "-n", min=1, max=MAX_OBJECTS, help="Objects dropped (paper: 1..20)."
     ),
     level: str = typer.Option(
-        "mix", callback=_level, help="Difficulty level of the objects: 1, 2, 3 or mix."
+        "mix", callback=_level, help=f"Difficulty level of the objects: {LEVEL_CHOICES}."
     ),
     objects: str = typer.Option(
         "procedural",
@@ -201,7 +202,7 @@ def dataset(
         callback=_check_range,
         help=f"Objects per scene: N or A-B drawn uniformly (paper: 1-20; at most {MAX_OBJECTS}).",
     ),
-    level: str = typer.Option("mix", callback=_level, help="1, 2, 3 or mix."),
+    level: str = typer.Option("mix", callback=_level, help=LEVEL_CHOICES + "."),
     use_bin: bool = typer.Option(False, "--bin/--no-bin"),
     views: int = typer.Option(32, min=1, max=MAX_VIEWS, help="Views fused per scene."),
     save_views: int = typer.Option(

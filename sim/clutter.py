@@ -16,6 +16,7 @@ import sapien
 from scipy.spatial.transform import Rotation
 
 from sim.errors import NoValidObjectsError
+from sim.levels import LEVEL_CHOICES, level_numbers
 from sim.objects.library import ObjectSpec
 from sim.objects.mass import MODEL_YCB, MassModelConfig, object_mass
 from sim.world import BinSpec, add_bin, build_object, new_scene
@@ -29,7 +30,9 @@ class ClutterConfig:
 
     seed: int = 0
     num_objects: int = 10  #: objects dropped (the paper draws it from [1, 20])
-    level: str = "mix"  #: "1", "2", "3" or "mix": which library levels to draw from
+    #: which library levels to draw from: "1", "2", "3", "mix" (all three) or levels joined
+    #: by "+" ("1+2": the paper's mixed bin, whose real objects were levels 1 and 2)
+    level: str = "mix"
     use_bin: bool = False  #: drop into a bin instead of onto the bare ground
     drop_low: tuple[float, float, float] = (-0.1, -0.1, 0.5)  #: m
     drop_high: tuple[float, float, float] = (0.1, 0.1, 0.8)  #: m
@@ -89,11 +92,10 @@ class ClutterScene:
 
 
 def _select(library: list[ObjectSpec], level: str) -> list[ObjectSpec]:
-    if level == "mix":
-        return library
-    if level not in ("1", "2", "3"):
-        raise ValueError(f"level must be 1, 2, 3 or mix, not {level!r}")
-    chosen = [s for s in library if s.level == int(level)]
+    levels = level_numbers(level)
+    if levels is None:
+        raise ValueError(f"level must be {LEVEL_CHOICES}, not {level!r}")
+    chosen = [s for s in library if s.level in levels]
     if not chosen:
         raise NoValidObjectsError(
             f"the object library has no level-{level} object; try --level mix"

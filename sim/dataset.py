@@ -128,13 +128,14 @@ def check_user_objects(cfg: DatasetConfig) -> None:
     none of ``cfg.level``) is refused before the run instead of failing every scene. The
     shipped sources hold every level and need no check."""
     from sim.errors import NoValidObjectsError
+    from sim.levels import level_numbers
     from sim.objects.library import load_library, shipped_source
 
     if shipped_source(cfg.objects):
         return
 
     lib = load_library(cfg.objects)
-    if cfg.level != "mix" and not any(s.level == int(cfg.level) for s in lib):
+    if not any(s.level in level_numbers(cfg.level) for s in lib):
         raise NoValidObjectsError(
             f"--objects {cfg.objects}: no level-{cfg.level} mesh among {len(lib)}; try --level mix"
         )

@@ -35,6 +35,7 @@ from sim.depth_model import (
 )
 from sim.errors import ConfigError, DataFileError, SceneDirError
 from sim.files import atomic_write_text, json_default, load_npz
+from sim.levels import LEVEL_CHOICES, level_numbers
 from sim.objects.library import (
     MAX_EXTENT_M,
     MIN_EXTENT_M,
@@ -87,7 +88,6 @@ class SceneGenConfig:
 #: layers deep, and the one-by-one drop and settle grows with the count (10000 made no
 #: visible progress in 5 minutes).
 MAX_OBJECTS = 200
-LEVELS = ("1", "2", "3", "mix")
 #: m: a fused-cloud voxel beyond this is coarser than the cup (metres, not centimetres);
 #: below the minimum one scene's cloud outgrows memory
 MIN_VOXEL, MAX_VOXEL = 1e-4, 0.05
@@ -106,8 +106,8 @@ def check_scene_config(cfg: SceneGenConfig) -> None:
         raise ConfigError(f"--seed {c.seed}: seeds are integers >= 0")
     if not 1 <= c.num_objects <= MAX_OBJECTS:
         raise ConfigError(f"--num-objects {c.num_objects}: must be in 1..{MAX_OBJECTS}")
-    if str(c.level) not in LEVELS:
-        raise ConfigError(f"--level {c.level!r}: must be one of {', '.join(LEVELS)}")
+    if level_numbers(str(c.level)) is None:
+        raise ConfigError(f"--level {c.level!r}: must be {LEVEL_CHOICES}")
     if not 1 <= cfg.views <= MAX_VIEWS:
         raise ConfigError(f"--views {cfg.views}: must be in 1..{MAX_VIEWS}")
     if cfg.save_views is not None and not 0 <= cfg.save_views <= cfg.views:

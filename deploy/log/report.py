@@ -68,7 +68,8 @@ def _level_key(level: str) -> tuple:
     try:
         return (0, float(level), level)
     except ValueError:
-        return (1 if level.lower().startswith("mix") else 2, 0, level)
+        # mixed levels ("mix", "1+2") after the single ones
+        return (1 if level.lower().startswith("mix") or "+" in level else 2, 0, level)
 
 
 def _num_objects(meta: dict[str, Any]) -> int | None:

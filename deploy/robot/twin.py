@@ -51,6 +51,7 @@ from sim.clutter import ClutterConfig, ClutterScene, generate_clutter
 from sim.depth_model import apply_depth_model, apply_rgb_model, check_depth_model
 from sim.errors import ConfigError
 from sim.grasp import Grasps
+from sim.levels import level_numbers
 from sim.objects.library import load_library
 from sim.rebuild import place_objects
 from sim.suction import seal
@@ -121,8 +122,8 @@ class TwinConfig:
 
     seed: int = 0
     num_objects: int = 10
-    level: str = "1"  #: object difficulty "1", "2", "3" or "mix"
-    use_bin: bool | None = None  #: None: a bin for levels 2, 3 and mix (as in the paper)
+    level: str = "1"  #: object difficulty "1", "2", "3", "mix" or joined levels ("1+2")
+    use_bin: bool | None = None  #: None: a bin for all but level 1 (as in the paper)
     objects: str = "procedural"
     workspace_half: float = 0.25  #: m; clutter beyond is removed (the arm's reach)
     table_height: float = 0.72  #: m
@@ -159,7 +160,7 @@ class TwinConfig:
 
     @property
     def bin(self) -> bool:
-        return self.level in ("2", "3", "mix") if self.use_bin is None else self.use_bin
+        return self.level != "1" if self.use_bin is None else self.use_bin
 
 
 @dataclass
@@ -309,7 +310,8 @@ class SimFetch:
         if cfg.screen > 0:
             from sim.objects.screen import ScreenConfig, screen_library
 
-            level = [s for s in library if cfg.level == "mix" or str(s.level) == cfg.level]
+            levels = level_numbers(cfg.level)
+            level = [s for s in library if s.level in levels]
             self.screened = screen_library(level, self.cup, ScreenConfig(min_share=cfg.screen))
             if not self.screened.passed:
                 raise ConfigError(

@@ -63,8 +63,25 @@ def test_masses_come_from_the_household_model(library):
 
 
 def test_bad_level_is_refused(library):
-    with pytest.raises(ValueError, match="level must be"):
-        generate_clutter(library, ClutterConfig(level="4"))
+    for bad in ("4", "1+1", "1+", "mix+1"):
+        with pytest.raises(ValueError, match="level must be"):
+            generate_clutter(library, ClutterConfig(level=bad))
+
+
+def test_joined_levels_draw_only_those_levels(library):
+    """ "1+2", the paper's mixed bin (its real objects were levels 1 and 2), draws no
+    level-3 model; "mix" draws all three; the twin's mix preset is the paper's."""
+    from deploy.cli import TWIN_PRESETS
+    from deploy.robot.twin import TwinConfig
+    from sim.levels import level_numbers
+
+    assert level_numbers("1+2") == (1, 2) and level_numbers("3+1") == (1, 3)
+    assert level_numbers("mix") == (1, 2, 3) and level_numbers("2") == (2,)
+    assert {s.level for s in library} == {1, 2, 3}
+    cs = generate_clutter(library, ClutterConfig(seed=4, num_objects=12, level="1+2"))
+    assert cs.objects and {o.spec.level for o in cs.objects} <= {1, 2}
+    assert TWIN_PRESETS["mix"] == (60, "1+2")
+    assert TwinConfig(level="1+2").bin and not TwinConfig(level="1").bin
 
 
 def test_redrop_puts_back_what_rolled_out(library):
