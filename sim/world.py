@@ -113,10 +113,11 @@ def build_object(
     friction: float,
     name: str,
 ) -> sapien.Entity:
-    """A dynamic rigid body with CoACD collision parts, whose mass is ``density`` times the
+    """A dynamic rigid body with CoACD collision parts (or the convex pieces the model is
+    made of, ``spec.parts``), whose mass is ``density`` times the
     mesh's true volume (the hulls overshoot concave surfaces, so PhysX's own mass from the
     parts is rescaled, inertia with it)."""
-    parts = convex_parts(spec.mesh, spec.key)
+    parts = convex_parts(spec.mesh, spec.key, spec.parts)
     mat = physx.PhysxMaterial(friction, friction, 0.0)
     body = _dynamic_body()
     one = np.ones(3, np.float32)

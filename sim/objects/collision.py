@@ -49,9 +49,17 @@ def _is_convex(mesh: trimesh.Trimesh) -> bool:
     return float(mesh.volume) >= 0.995 * float(mesh.convex_hull.volume)
 
 
-def convex_parts(mesh: trimesh.Trimesh, key: str) -> list[np.ndarray]:
-    """Vertex arrays (float32, metres) of convex parts approximating ``mesh``."""
+def convex_parts(
+    mesh: trimesh.Trimesh, key: str, known: tuple[np.ndarray, ...] | None = None
+) -> list[np.ndarray]:
+    """Vertex arrays (float32, metres) of convex parts approximating ``mesh``. ``known``:
+    the convex pieces the model is made of (``ObjectSpec.parts``): used as they are, and
+    cached under ``key`` so that a scene rebuilt from its record gets the same shapes."""
     path = cache_dir("coacd") / f"{key}-v{CACHE_VERSION}.npz"
+    if known is not None:
+        parts = [np.asarray(p, np.float32) for p in known]
+        _store(path, parts)
+        return parts
     if path.exists():
         try:
             z = load_npz(path, required=("vertices", "offsets"))
@@ -74,11 +82,15 @@ def convex_parts(mesh: trimesh.Trimesh, key: str) -> list[np.ndarray]:
             log.warning("CoACD failed on mesh %s (preprocess %s)", key, mode)
     if not parts:
         parts = [np.asarray(mesh.convex_hull.vertices, np.float32)]
+    _store(path, parts)
+    return parts
+
+
+def _store(path, parts: list[np.ndarray]) -> None:
     offsets = np.cumsum([0] + [len(p) for p in parts])
     # atomic: a killed run never leaves a truncated cache entry
     with atomic_open(path, "wb") as f:
         np.savez(f, vertices=np.concatenate(parts), offsets=offsets)
-    return parts
 
 
 def _run_coacd(mesh: trimesh.Trimesh, mode: str) -> list[np.ndarray] | None:

@@ -42,6 +42,9 @@ class ObjectSpec:
     #: kg/m^3 of the solid mesh, fixed for every instance; None: each instance's mass is
     #: drawn from the household mass model (sim.objects.mass, docs/objects.md)
     density: float | None = None
+    #: the convex pieces the model is made of (vertex arrays, metres, in the mesh's frame),
+    #: where its file says so: its collision shapes, instead of a CoACD decomposition
+    parts: tuple[np.ndarray, ...] | None = field(default=None, repr=False)
 
     @property
     def key(self) -> str:
@@ -206,11 +209,38 @@ def pybullet_library(limit: int | None = None, ids: range | None = None) -> list
                 rgba=procedural.COLOURS[colour],
                 mesh=mesh,
                 source=f"pybullet:random_urdfs/{urdf.stem}",
+                parts=_convex_pieces(path, s),
             )
         )
     if not out:
         raise NoValidObjectsError(f"no usable object in {root}")
     return out
+
+
+def _convex_pieces(path: Path, scale: np.ndarray) -> tuple[np.ndarray, ...] | None:
+    """The vertices of each ``o convex_<k>`` group of an OBJ (pybullet's random objects are
+    unions of such convex pieces), scaled and centred as the library centres the whole
+    mesh (on its bounding box); None where the file is not made of named convex pieces.
+    Exact and instant where CoACD takes up to its 10-minute time-out on some of them."""
+    verts: list[list[float]] = []
+    groups: list[tuple[str, list[int]]] = []
+    for line in path.read_text().splitlines():
+        if line.startswith("v "):
+            verts.append([float(x) for x in line.split()[1:4]])
+        elif line.startswith("o "):
+            groups.append((line[2:].strip(), []))
+        elif line.startswith("f ") and groups:
+            groups[-1][1].extend(int(t.split("/")[0]) for t in line.split()[1:])
+    if not groups or not all(name.startswith("convex") and ids for name, ids in groups):
+        return None
+    v = np.asarray(verts, float) * scale
+    # OBJ indices are 1-based; negative ones count back from the last vertex so far
+    pieces = [v[np.unique([i - 1 if i > 0 else len(v) + i for i in ids])] for _, ids in groups]
+    if any(len(p) < 4 for p in pieces):
+        return None
+    used = np.concatenate(pieces)
+    centre = (used.min(axis=0) + used.max(axis=0)) / 2
+    return tuple((p - centre).astype(np.float32) for p in pieces)
 
 
 def _load_file(path: Path) -> trimesh.Trimesh:

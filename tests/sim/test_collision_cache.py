@@ -39,3 +39,33 @@ def test_convex_mesh_skips_decomposition(tmp_path, monkeypatch):
     )
     parts = collision.convex_parts(box.mesh, box.key)
     assert len(parts) == 1
+
+
+def test_pybullet_objects_collide_as_the_convex_pieces_they_are_made_of(tmp_path, monkeypatch):
+    """pybullet's random objects are unions of named convex pieces: those are the collision
+    shapes (CoACD never runs: it timed out at 10 minutes on some of them), aligned with the
+    centred mesh, and cached under the model's key so that a rebuilt scene gets them too."""
+    from sim.objects.library import pybullet_library
+
+    monkeypatch.setenv("SIMSUCTION_CACHE", str(tmp_path))
+
+    def boom(*a, **k):
+        raise AssertionError("CoACD ran on a model made of convex pieces")
+
+    monkeypatch.setattr(collision, "_run_coacd", boom)
+    for spec in pybullet_library(limit=3):
+        assert spec.parts is not None and len(spec.parts) >= 1
+        used = np.concatenate(spec.parts)
+        np.testing.assert_allclose(used.min(axis=0), spec.mesh.bounds[0], atol=1e-5)
+        np.testing.assert_allclose(used.max(axis=0), spec.mesh.bounds[1], atol=1e-5)
+        # each piece is convex and its corners are on the mesh's surface
+        for p in spec.parts:
+            assert ConvexHull(p).volume > 0
+        _, dist, _ = spec.mesh.nearest.on_surface(used[::7])
+        assert dist.max() < 1e-5
+        # the pieces fill the mesh: their volumes add up to at least its own
+        assert sum(ConvexHull(p).volume for p in spec.parts) >= 0.99 * spec.volume
+        parts = collision.convex_parts(spec.mesh, spec.key, spec.parts)
+        assert len(parts) == len(spec.parts)
+        cached = collision.convex_parts(spec.mesh, spec.key)  # a rebuilt scene's lookup
+        assert all(np.array_equal(a, b) for a, b in zip(parts, cached, strict=True))
