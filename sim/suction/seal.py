@@ -17,6 +17,7 @@ by default, only its perimeter vertices (as the Sim-Suction paper characterises 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
 
@@ -85,6 +86,42 @@ def seal_rays(grasps: Grasps, cup: CupSpec) -> np.ndarray:
     return rays.reshape(-1, 6)
 
 
+@lru_cache(maxsize=8)
+def _quadric_fit(rings: int, vertices: int) -> tuple[np.ndarray, np.ndarray]:
+    """(6, V) the least-squares pseudo-inverse of the monomials 1, u, v, u^2, uv, v^2 of the
+    ring vertices' in-plane offsets (u, v in lip radii), and (V, 6) what each ring edge's
+    change of the fitted t is per coefficient over its undeformed length (the closing edge
+    of each ring last), for rings of unit outer radius."""
+    r = np.repeat(np.arange(1, rings + 1) / rings, vertices)
+    phi = np.tile(2 * np.pi * np.arange(vertices) / vertices, rings)
+    u, v = r * np.cos(phi), r * np.sin(phi)
+    a = np.stack([np.ones_like(u), u, v, u * u, u * v, v * v], axis=1).reshape(rings, vertices, 6)
+    edge = np.roll(a, -1, axis=1) - a  # vertex j+1 minus j, the last to the first
+    l0 = 2 * (np.arange(1, rings + 1) / rings) * np.sin(np.pi / vertices)
+    return np.linalg.pinv(a.reshape(-1, 6)), (edge / l0[:, None, None]).reshape(-1, 6)
+
+
+def smooth_ratio(t: np.ndarray, cup: CupSpec) -> np.ndarray:
+    """(M,) the Sim-Suction edge ratio (largest |dt| / undeformed edge over the rings) of
+    the smooth surface the hit distances ``t`` (M, rings, vertices) fit: the quadric in the
+    in-plane offsets that fits all of a candidate's hits in the least-squares sense.
+
+    Why: on a surface estimated from a noisy sensor each edge may change by the slope the
+    sensor cannot resolve (``slope_tolerance``), about 0.4 of the 0.46 that breaks the seal
+    at 1 m: read edge by edge, a cone's side 2 cm across or a cup tilted 20 degrees off
+    the surface then passes (twin, level 1: 6 of 7 failed attempts were cones that did not
+    seal, strain 0.13-0.19 at the lip). Tilt and curvature are the same over the whole
+    ring, and a fit over its 960 hits averages the noise away (0.2 mm of noise per vertex
+    moves the ratio by about 0.01), so they are judged in full."""
+    m, rings, nv = t.shape
+    pinv, edge = _quadric_fit(rings, nv)
+    # einsum's own loops, not BLAS (see :func:`seal_rays`); offsets in lip radii, so the
+    # coefficients are in m per lip radius and the edge lengths in lip radii as well
+    coef = np.einsum("kv,mv->mk", pinv, np.asarray(t, np.float64).reshape(m, -1))
+    ratio = np.abs(np.einsum("ek,mk->me", edge, coef)) / cup.radius
+    return ratio.max(axis=1).astype(np.float32)
+
+
 def simsuction_seal(
     geom: SceneGeometry,
     grasps: Grasps,
@@ -95,8 +132,9 @@ def simsuction_seal(
 
     ``slope_tolerance`` (M,), for a surface estimated from a noisy sensor: each edge's
     change of axial distance per undeformed edge length may be this much larger before it
-    counts as strain (the slope the sensor cannot resolve). None (exact geometry, the
-    dataset's labels): no allowance, the model as published.
+    counts as strain (the slope the sensor cannot resolve), while the tilt and curvature of
+    the smooth surface the ring's hits fit count in full (:func:`smooth_ratio`). None
+    (exact geometry, the dataset's labels): no allowance, the model as published.
 
     Ring vertices differ only in-plane (orthogonal to the approach), so the edge between two
     consecutive hits has length sqrt(L0^2 + (t_j+1 - t_j)^2) with L0 the undeformed chord:
@@ -124,6 +162,10 @@ def simsuction_seal(
         ratio = (dt / l0[None, :]).max(axis=1)
         if slope_tolerance is not None:
             ratio = np.maximum(ratio - np.asarray(slope_tolerance, np.float32), 0.0)
+            # the allowance is for noise, which differs from ray to ray; the surface's tilt
+            # and curvature under the lip span the whole ring and are resolved there: judged
+            # in full on the quadric the ring's hits fit (:func:`smooth_ratio`)
+            ratio = np.maximum(ratio, smooth_ratio(np.where(any_miss[:, None, None], 0.0, t), cup))
     max_strain = np.sqrt(1 + ratio * ratio) - 1
     reason = np.full(m, OK, np.int8)
     reason[max_strain > cup.deformation_threshold] = DEFORMED

@@ -148,3 +148,52 @@ def test_sealable_spots_tell_a_free_top_from_a_rod_and_a_covered_box():
     assert n[1] >= 4, n  # the top's middle, every half cup radius
     assert n[2] == 0 and n[3] == 0, n
     assert sealable_spots(geom, cup, [4])[4] > 0  # the plate itself is a fine top
+
+
+def _lying_cylinder(radius):
+    c = trimesh.creation.cylinder(radius=radius, height=0.2, sections=256)
+    c.apply_transform(trimesh.transformations.rotation_matrix(np.pi / 2, [1, 0, 0]))
+    return c
+
+
+def test_a_noise_allowance_still_judges_the_tilt_and_curvature_under_the_whole_lip():
+    """With a slope allowance for sensor noise (0.45 of edge ratio, about what the Carmine
+    leaves at 1 m), edge-by-edge reading lets a 16 mm rod and a cup 26 degrees off a plane
+    pass; both fail exactly, and they still fail with the allowance because their slope is
+    the same over the whole ring (the fitted quadric). A 4 cm rod and a 10 degree tilt pass
+    either way, and so does millimetre-scale noise on a plane."""
+    tol = np.array([0.45], np.float32)
+    rod = SceneGeometry({1: _lying_cylinder(0.016)})
+    g = top_grasp(0, 0, 0.016)
+    exact, noisy = seal.simsuction_seal(rod, g, CUP), seal.simsuction_seal(rod, g, CUP, tol)
+    assert not exact.ok[0] and not noisy.ok[0], (exact.max_strain, noisy.max_strain)
+    # the edge-by-edge part alone is within the allowance: only the smooth part fails it
+    edge_ratio = np.sqrt((1 + exact.max_strain[0]) ** 2 - 1)
+    assert edge_ratio - tol[0] < np.sqrt((1 + CUP.deformation_threshold) ** 2 - 1)
+    wide = SceneGeometry({1: _lying_cylinder(0.04)})
+    assert seal.simsuction_seal(wide, top_grasp(0, 0, 0.04), CUP, tol).ok[0]
+    plate = SceneGeometry({1: box([0.2, 0.2, 0.02], [0, 0, 0.01])})
+    for deg, sealed in ((10, True), (26, False)):
+        t = np.radians(deg)
+        a = np.array([[np.sin(t), 0.0, -np.cos(t)]])
+        tilted = Grasps([1], [[0.0, 0.0, 0.02]], frame_from_approach(a))
+        assert seal.simsuction_seal(plate, tilted, CUP, tol).ok[0] == sealed, deg
+        assert seal.simsuction_seal(plate, tilted, CUP).ok[0] == sealed, deg
+    # a plane meshed every 1.6 mm (a Carmine pixel at 1 m) with 0.2 mm of noise per vertex
+    # (about the estimated surface's): the noise breaks the exact reading, not the fit
+    rng = np.random.default_rng(0)
+    n = 63
+    xs = np.linspace(-0.05, 0.05, n)
+    vx, vy = np.meshgrid(xs, xs)
+    v = np.stack([vx.ravel(), vy.ravel(), 0.02 + rng.normal(0, 2e-4, vx.size)], axis=1)
+    i = np.arange(n - 1)
+    q = (i[:, None] * n + i[None, :]).ravel()
+    faces = np.concatenate([np.stack([q, q + 1, q + n + 1], 1), np.stack([q, q + n + 1, q + n], 1)])
+    bumpy = SceneGeometry({1: trimesh.Trimesh(v, faces, process=False)})
+    g = top_grasp(0, 0, 0.02)
+    assert not seal.simsuction_seal(bumpy, g, CUP).ok[0]
+    res = seal.simsuction_seal(bumpy, g, CUP, tol)
+    assert res.ok[0] and res.max_strain[0] < 0.1 * CUP.deformation_threshold, res.max_strain
+    t = bumpy.cast_rays(seal.seal_rays(g, CUP)).t.reshape(1, CUP.rings, CUP.vertices)
+    assert seal.smooth_ratio(t, CUP)[0] < 0.05
+    assert seal.smooth_ratio(np.zeros((1, CUP.rings, CUP.vertices)), CUP)[0] == 0.0
