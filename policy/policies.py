@@ -201,12 +201,22 @@ class PointNetPolicy:
     on (:mod:`policy.pointnet.infer`); the layer's poses, margins and ranking are shared
     with the other policies. ``checkpoint`` None is the shipped one
     (:data:`policy.pointnet.infer.SHIPPED_CHECKPOINT`). The checkpoint is loaded on first
-    use and must be trained for the cup the layer runs with."""
+    use and must be trained for the cup the layer runs with.
+
+    With ``lip_support`` (the default) a candidate whose cup lip does not lie on its own
+    object's observed surface scores 0: a Sim-Suction ray of its ring runs off that surface
+    or onto another object's (the seal model's MISS and OTHER_OBJECT on the observed
+    surface; its deformation is left to the network). This is the object-boundary part of
+    the paper's safety margins (Sec. V: "the minimum distance the suction cup should
+    maintain from the object's boundary"), which the neighbour margin of the layer does not
+    cover. Why: in the twin's level-1 runs (code 76939cb, scenes 1000-1003) all 59 "no
+    seal" attempts of the bare network but 2 were on such spots."""
 
     name: str = "pointnet"
     checkpoint: str | None = None
     device: str = "auto"  #: ``auto``, ``cpu`` or ``cuda``
     batch: int = 4  #: crops per forward pass
+    lip_support: bool = True  #: score 0 where the lip runs off the object's observed surface
     _scorer: object | None = field(default=None, init=False, repr=False, compare=False)
 
     def scorer(self, cup: CupSpec | None = None):
@@ -233,7 +243,12 @@ class PointNetPolicy:
         return self.scorer(cup).score_points(obs.points, obs.normals)
 
     def score(self, obs: Observation, cand: Candidates, cup: CupSpec) -> np.ndarray:
-        return self.scorer(cup).score_points(obs.points, obs.normals, cand.index)
+        net = self.scorer(cup).score_points(obs.points, obs.normals, cand.index)
+        if not self.lip_support or len(cand) == 0:
+            return net
+        geom = observed_geometry(obs, 1, _ids(obs, cand))
+        why = seal.simsuction_seal(geom, cand.grasps, cup).reason
+        return np.where(np.isin(why, (seal.MISS, seal.OTHER_OBJECT)), 0.0, net)
 
 
 POLICIES = {

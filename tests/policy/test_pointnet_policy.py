@@ -103,13 +103,35 @@ def test_batched_scores_equal_the_network_on_each_crop(ckpt, obs):
 
 
 def test_pointnet_runs_the_whole_layer(ckpt, obs):
-    pol = get_policy("pointnet", checkpoint=str(ckpt), device="cpu")
-    pred = predict(obs, pol, CUP, LayerConfig(per_object=16))
+    bare = get_policy("pointnet", checkpoint=str(ckpt), device="cpu", lip_support=False)
+    pred = predict(obs, bare, CUP, LayerConfig(per_object=16))
     assert pred.policy == "pointnet" and len(pred) > 0 and pred.n_best == 2
     assert np.all(np.diff(pred.scores[pred.n_best :]) <= 1e-6)
-    aff = pol.affordance(obs, CUP)
+    aff = bare.affordance(obs, CUP)
     assert aff.shape == (len(obs),)
     np.testing.assert_allclose(aff[pred.index], pred.scores, atol=1e-5)
+
+
+def test_pointnet_scores_0_where_the_lip_runs_off_the_object(ckpt, obs):
+    """The default policy keeps the network's score where the cup's lip lies on its
+    object's observed surface and gives 0 where a seal ray runs off it or onto another
+    object, whatever the network says; the bare network scores those spots too."""
+    from policy.layer import KEPT, candidate_points, poses, safety_margin
+    from policy.surface import observed_geometry
+    from sim.suction import seal
+
+    cfg = LayerConfig(per_object=48)
+    cand = poses(obs, candidate_points(obs, CUP, cfg), CUP.radius, cfg.ground_tol)
+    cand = cand.subset(safety_margin(obs, cand, CUP, cfg) == KEPT)
+    bare = get_policy("pointnet", checkpoint=str(ckpt), device="cpu", lip_support=False)
+    net = bare.score(obs, cand, CUP)
+    full = get_policy("pointnet", checkpoint=str(ckpt), device="cpu").score(obs, cand, CUP)
+    why = seal.simsuction_seal(observed_geometry(obs, 1, cand.point_ids), cand.grasps, CUP).reason
+    off = np.isin(why, (seal.MISS, seal.OTHER_OBJECT))
+    assert off.any() and (~off).any(), "the scene should have candidates of both kinds"
+    assert (net[off] > 0).any()  # the bare network does not see the boundary by itself
+    np.testing.assert_array_equal(full[off], 0.0)
+    np.testing.assert_allclose(full[~off], net[~off], atol=1e-6)
 
 
 def test_bad_checkpoints_are_clear(tmp_path, ckpt, obs, monkeypatch):
