@@ -233,6 +233,7 @@ def run_picks(
     views: str = "fallback",
     slip_strain: float = 0.95,
     nudges: int = NudgeConfig.in_a_row,
+    substeps: int | None = None,
 ) -> dict:
     """The body of ``pick-all`` / ``pick``: returns the run summary.
 
@@ -310,6 +311,7 @@ def run_picks(
             depth_model=depth_model,
             calibration=CalibrationError() if calibration_error else CalibrationError.none(),
             screen=screen,
+            **({} if substeps is None else dict(substeps=substeps)),
         )
         robot = oracle = SimFetch(twin_cfg, cup, camera_cal)
         robot_meta = dict(
@@ -533,6 +535,10 @@ _SLIP_HELP = (
     "Set the object down where it was when the seal's strain passes this share of what "
     "breaks it during the lift (0: never; robots without a strain reading never do)."
 )
+_SUBSTEPS_HELP = (
+    "Twin only: physics steps per 1/240 s control step (default: the twin's, "
+    "deploy.robot.twin.TwinConfig.substeps); the scene is made the same either way."
+)
 _OVERWRITE_HELP = "Replace an existing --log / --video; the old log is kept until the run ends."
 
 
@@ -602,6 +608,7 @@ def _pick_cli(name: str, search: bool, prompt_option, doc: str) -> None:
         views: str = typer.Option("fallback", help=_VIEWS_HELP),
         slip_strain: float = typer.Option(0.95, min=0.0, max=1.0, help=_SLIP_HELP),
         nudges: int = typer.Option(NudgeConfig.in_a_row, min=0, help=_NUDGES_HELP),
+        substeps: int = typer.Option(None, min=1, help=_SUBSTEPS_HELP),
         as_json: bool = typer.Option(False, "--json", help="Print one JSON object on stdout."),
         verbose: bool = typer.Option(False, "--verbose", "-v"),
     ) -> None:
@@ -634,6 +641,7 @@ def _pick_cli(name: str, search: bool, prompt_option, doc: str) -> None:
             views=views,
             slip_strain=slip_strain,
             nudges=nudges,
+            substeps=substeps,
         )
 
     command.__doc__ = doc

@@ -185,6 +185,7 @@ def _re_execute(twin, planner, rec, pick_cfg) -> bool | None:
 #: does what those runs did (a missing key would read today's default instead)
 LEGACY_PICK = {"buried_depth": None}  # no ordering by depth in the pile before 2026-12-24
 LEGACY_PLAN = {"carry_tilt": None}  # carries not bounded in the cup's turn before 2026-12-24
+LEGACY_TWIN = {"substeps": 1}  # one physics step per control step before 2026-12-24 (fifth)
 
 
 def logged_run(meta: dict, path):
@@ -203,10 +204,13 @@ def logged_run(meta: dict, path):
         plan = pick.get("plan") or {}
         for key, value in LEGACY_PLAN.items():
             plan.setdefault(key, value)
+        if run.get("twin") is not None:
+            for key, value in LEGACY_TWIN.items():
+                run["twin"].setdefault(key, value)
         return RunConfig.from_dict(run, f"{path}: run")
     twin = None
     if "twin" in meta:
-        t = dict(meta["twin"])
+        t = dict(LEGACY_TWIN) | dict(meta["twin"])
         t.setdefault(
             "calibration", dict(translation=0.0, rotation_deg=0.0, focal=0.0, principal_px=0.0)
         )

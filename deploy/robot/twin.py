@@ -132,7 +132,13 @@ class TwinConfig:
     drop_xyz: tuple[float, float, float] = (-0.25, -0.58, 0.25)  #: release point over the box
     #: cup tip at rest, out of view (of the workspace file's home pose, which seeds its IK)
     home_xyz: tuple[float, float, float] = (-0.45, -0.35, 0.35)
-    timestep: float = 1.0 / 240.0
+    timestep: float = 1.0 / 240.0  #: s per control step (drive targets, monitors, video)
+    #: physics steps per control step (PhysX then steps timestep / substeps). The clutter
+    #: is still made at ``timestep`` (the same piles); what changes is how finely the
+    #: contacts of a pick are integrated. Small steps converge where solver iterations do
+    #: not in a stack of light bodies held by a stiff joint (Macklin et al., "Small Steps in
+    #: Physics Simulation", SCA 2019): see docs/deploy.md for what it changes in the bins
+    substeps: int = 1
     camera: CameraIntrinsics = CARMINE_109
     record_every: int = 4  #: physics steps between recorded joint states (60 Hz)
     #: the head camera's sensor: "carmine" (structured-light depth in whole millimetres,
@@ -201,7 +207,9 @@ class SimFetch:
         #: the object screen's outcome (sim.objects.screen.ScreenResult; None: no screen)
         self.screened = None
         clutter = self._make_clutter()
-        self.sapien_scene = new_scene(cfg.timestep, ground_z=-cfg.table_height)
+        if cfg.substeps < 1:
+            raise ConfigError(f"substeps {cfg.substeps}: physics steps per control step, >= 1")
+        self.sapien_scene = new_scene(cfg.timestep / cfg.substeps, ground_z=-cfg.table_height)
         self._add_table()
         self._add_drop_box()
         if cfg.bin:
@@ -431,12 +439,14 @@ class SimFetch:
             self._joints[n].set_drive_velocity_target(float(v[i]))
 
     def _step(self) -> None:
-        self.robot.set_qf(self.robot.compute_passive_force(True, True))
-        self.sapien_scene.step()
+        """One control step: ``cfg.substeps`` physics steps, the seal judged after each."""
+        for _ in range(self.cfg.substeps):
+            self.robot.set_qf(self.robot.compute_passive_force(True, True))
+            self.sapien_scene.step()
+            if self.vacuum_on:
+                self._update_vacuum()
         self.sim_time += self.cfg.timestep
         self._steps += 1
-        if self.vacuum_on:
-            self._update_vacuum()
         if self._video is not None and self._steps % self._video["every"] == 0:
             self._capture()
         for cb in self.step_callbacks:
