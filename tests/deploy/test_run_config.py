@@ -25,7 +25,9 @@ def _run() -> RunConfig:
         fallback_layer=None,
         plan=PlanConfig(via_heights=(0.2,), carry_raise=(0.0, 0.1)),
     )
-    twin = TwinConfig(seed=5, level="mix", calibration=CalibrationError(seed=3), clock_start_ns=7)
+    twin = TwinConfig(
+        seed=5, level="mix", calibration=CalibrationError(seed=3), clock_start_ns=7, substeps=3
+    )
     return RunConfig("sim", "--robot sim", pick, SegmenterConfig("sim"), "bellows_15mm", twin)
 
 
@@ -108,10 +110,16 @@ def test_a_log_written_before_a_setting_existed_replays_as_it_ran():
     data = json.loads(json.dumps(run.to_dict()))
     assert logged_run({"run": data}, "x.mcap") == run  # written today: as logged
     del data["pick"]["buried_depth"], data["pick"]["plan"]["carry_tilt"]
+    del data["twin"]["substeps"]
     old = logged_run({"run": data}, "x.mcap")
-    # before 2026-12-24 the loop did not order grasps by depth, nor bound the carry's turn
+    # before 2026-12-24 the loop did not order grasps by depth, nor bound the carry's turn,
+    # and the twin stepped its physics once per control step, whatever the default is now
     assert old.pick.buried_depth is None and old.pick.plan.carry_tilt is None
     assert old.pick.buried_radius == run.pick.buried_radius
+    assert old.twin.substeps == 1 and old.twin.seed == run.twin.seed
+    # the oldest logs: the twin config alone
+    legacy = {k: v for k, v in data["twin"].items() if k != "calibration"}
+    assert logged_run({"twin": legacy}, "x.mcap").twin.substeps == 1
 
 
 def test_bad_carry_bounds_are_refused():

@@ -16,6 +16,7 @@ from deploy.cli import app
 from deploy.log.trial_log import read_trials
 from deploy.pick import PickConfig, pick_all, plan_first
 from deploy.planning.planner import CollisionScene, PickPlan, PlanFailure, Planner
+from sim.errors import ConfigError
 from sim.grasp import Grasps, frame_from_approach
 
 runner = CliRunner()
@@ -130,13 +131,16 @@ def test_seal_broken_mid_lift_is_detected_and_logged(tmp_path):
     assert back.intact and [x.reason for x in back.attempts] == [x.reason for x in res.attempts]
 
 
-def test_a_slipping_seal_sets_the_object_down():
+@pytest.mark.parametrize("substeps", [1, 2])
+def test_a_slipping_seal_sets_the_object_down(substeps):
     """The same heavy objects with slip detection (the default): the lift stops once the
     seal's strain passes 0.95, the object goes back down and is let go where it was, and
-    the vacuum is switched off with the seal still on (it never broke)."""
+    the vacuum is switched off with the seal still on (it never broke). With two physics
+    steps per control step the seal is judged after each of them, and the monitor still
+    catches it in time."""
     from deploy.robot.twin import SimFetch, TwinConfig
 
-    robot = SimFetch(TwinConfig(seed=1, num_objects=3, level="1"))
+    robot = SimFetch(TwinConfig(seed=1, num_objects=3, level="1", substeps=substeps))
     for o in robot.objects.values():
         body = o.entity.find_component_by_type(sapien.physx.PhysxRigidDynamicComponent)
         body.set_mass(6.0)
@@ -150,6 +154,30 @@ def test_a_slipping_seal_sets_the_object_down():
         ev = [(e.on, e.sealed) for e in a.vacuum]
         k = ev.index((True, True))
         assert ev[k + 1][0] is False, ev
+
+
+def test_substeps_integrate_the_same_scene_more_finely():
+    """``TwinConfig.substeps``: the same clutter (made at the control step), PhysX stepped
+    at timestep / substeps, the clock and the monitors still per control step."""
+    from deploy.robot.twin import SimFetch, TwinConfig
+
+    with pytest.raises(ConfigError, match="substeps 0"):
+        SimFetch(TwinConfig(seed=1, num_objects=3, level="1", substeps=0))
+    one = SimFetch(TwinConfig(seed=1, num_objects=3, level="1", depth_model="ideal"))
+    two = SimFetch(TwinConfig(seed=1, num_objects=3, level="1", depth_model="ideal", substeps=2))
+    try:
+        assert two.sapien_scene.get_timestep() == pytest.approx(two.cfg.timestep / 2)
+        assert one.sapien_scene.get_timestep() == pytest.approx(one.cfg.timestep)
+        p1, p2 = one.object_positions(), two.object_positions()
+        assert p1.keys() == p2.keys()
+        assert max(float(np.linalg.norm(p1[o] - p2[o])) for o in p1) < 1e-3
+        t0, seen = two.sim_time, []
+        two.step_callbacks.append(lambda tw: seen.append(tw.sim_time))
+        two._step()
+        assert two.sim_time - t0 == pytest.approx(two.cfg.timestep) and len(seen) == 1
+    finally:
+        one.close()
+        two.close()
 
 
 def test_pick_all_clears_a_small_scene_logs_mcap_and_reports(tmp_path):
