@@ -73,3 +73,52 @@ def test_no_error_is_the_truth_and_seeds_are_reproducible():
     c = CalibrationError(seed=4).believed(pose, CARMINE_109)[0]
     np.testing.assert_array_equal(a, b)
     assert not np.allclose(a, c)
+
+
+def _workspace_hidden(tw, half: float = 0.25) -> float:
+    """Share of the table's workspace square (|x|, |y| <= half, on the top) in the twin's
+    frame now whose pixel does not return the table's depth: no return (the projector's
+    shadow, out of range) or something nearer in front of it (the arm)."""
+    ob = tw.observe()
+    g = np.stack(np.meshgrid(*[np.linspace(-half, half, 81)] * 2), -1).reshape(-1, 2)
+    pts = np.c_[g, np.zeros(len(g))]
+    cam = ob.cam_to_world
+    pc = (pts - cam[:3, 3]) @ cam[:3, :3]
+    uv = (ob.K @ pc.T).T
+    uv = uv[:, :2] / uv[:, 2:3]
+    h, w = ob.depth.shape
+    inside = (uv[:, 0] >= 0) & (uv[:, 0] < w) & (uv[:, 1] >= 0) & (uv[:, 1] < h)
+    assert inside.mean() > 0.6  # most of the square is in the camera's view
+    u = uv[inside].astype(int)
+    d = ob.depth[u[:, 1], u[:, 0]].astype(float)
+    return float(((d <= 0) | (d < pc[inside, 2] - 0.02)).mean())
+
+
+def test_the_arm_at_rest_hides_no_workspace_from_the_depth_camera():
+    """The Carmine's projector sits 7.5 cm right of its camera, so an arm near the head
+    throws a wide shadow across the table: at the old rest pose (tip at (-0.45, -0.35,
+    0.35)) the forearm blanked the table's near right corner in the first view (7 % of the
+    workspace square), where level-1 objects were never seen, and 45 % of what the view
+    turned right sees. At the twin's rest pose the first view and the left one see all of
+    it; the view turned towards the arm loses a little."""
+    from deploy.robot.twin import SimFetch, TwinConfig
+    from deploy.views import ViewConfig
+
+    left, right = ViewConfig().offsets
+    assert left[0] > 0 > right[0]  # pan: + turns left, away from the arm's side (-y)
+
+    def hidden(home):
+        tw = SimFetch(TwinConfig(num_objects=0, calibration=CalibrationError.none(), **home))
+        try:
+            h0, out = tw.head_positions(), []
+            for off in [(0.0, 0.0), left, right]:
+                assert tw.point_head(h0 + np.asarray(off)).completed
+                out.append(_workspace_hidden(tw))
+            return out
+        finally:
+            tw.close()
+
+    first, to_left, to_right = hidden({})
+    assert first < 0.002 and to_left < 0.002 and to_right < 0.15, (first, to_left, to_right)
+    old = hidden(dict(home_xyz=(-0.45, -0.35, 0.35)))
+    assert old[0] > 0.05 and old[2] > 0.3, old  # what the test guards against
