@@ -606,6 +606,27 @@ class Planner:
         first_failure.seconds = time.perf_counter() - t0
         return first_failure
 
+    def _lift_along_approach(self, q_back, p_back, a):
+        """(pull, lift) back out along the approach axis, for a grasp whose straight-up lift
+        is out of reach: at the rim of the reach a tilted grasp's vertical line can leave
+        the arm's workspace where the approach's own axis, which the approach came down,
+        stays in it (twin level 1, 2026-12-24: 3 of the 8 objects left were "straight lift
+        unreachable"; on an empty table 2 of 9 such grasps of a grid plan this way). As far
+        as a rise of ``lift_low`` needs, the first ``pull`` m at the pull speed; (None,
+        None) where that line is out of reach too or the axis is too flat to rise (over 70
+        degrees from straight down)."""
+        cfg = self.cfg
+        rise = float(-a[2])  # m gained per m backed out (a points into the surface)
+        if rise < np.cos(np.radians(70.0)):
+            return None, None
+        p_pull = p_back - min(cfg.pull, cfg.lift_low) / rise * a
+        pull = self.straight(q_back, p_back, p_pull, a) if cfg.pull > 0 else []
+        if pull is None:
+            return None, None
+        end = p_back - (cfg.lift_low / rise) * a
+        lift = self.straight(pull[-1] if pull else q_back, p_pull, end, a)
+        return (pull, lift) if lift is not None else (None, None)
+
     def _plan_from(
         self, q_now, q_home, p, a, p_contact, p_pre, q_pre, scene, target, drop, held, t0
     ) -> PickPlan | PlanFailure:
@@ -649,6 +670,8 @@ class Planner:
                 lift = self.straight(q_pull, p_pull, p_back + np.array([0.0, 0.0, up]), a)
                 if lift is not None:
                     break
+        if lift is None:
+            pull, lift = self._lift_along_approach(q_back, p_back, a)
         if lift is None:
             return PlanFailure("straight lift unreachable", time.perf_counter() - t0)
         # carry the object with the cup as it was at the lift (its weight's moment about the

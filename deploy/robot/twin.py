@@ -138,11 +138,11 @@ class TwinConfig:
     #: the first and the left view, 11 % in the right (tests/deploy/test_twin_sensing.py)
     home_xyz: tuple[float, float, float] = (-0.5, -0.45, 0.35)
     timestep: float = 1.0 / 240.0  #: s per control step (drive targets, monitors, video)
-    #: physics steps per control step (PhysX then steps timestep / substeps). The clutter
-    #: is still made at ``timestep`` (the same piles); what changes is how finely the
-    #: contacts of a pick are integrated. Small steps converge where solver iterations do
-    #: not in a stack of light bodies held by a stiff joint (Macklin et al., "Small Steps in
-    #: Physics Simulation", SCA 2019): see docs/deploy.md for what it changes in the bins
+    #: physics steps per control step (PhysX then steps timestep / substeps), to check how
+    #: far an outcome depends on the integration step. The clutter is still made at
+    #: ``timestep`` (the same piles); what changes is how finely a pick's contacts are
+    #: integrated. 2 did not set fewer objects down in level-2 bins (docs/deploy.md, "The
+    #: arm out of the projector's light"), so the default stays 1
     substeps: int = 1
     camera: CameraIntrinsics = CARMINE_109
     record_every: int = 4  #: physics steps between recorded joint states (60 Hz)
