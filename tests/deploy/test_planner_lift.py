@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from deploy.planning.planner import Planner, PickPlan, PlanConfig, PlanFailure, make_planner
+from deploy.planning.planner import PickPlan, PlanConfig, PlanFailure, Planner, make_planner
 from deploy.robot.workspace import load_workspace
 from sim.grasp import frame_from_approach
 from sim.suction.cup import CupSpec
