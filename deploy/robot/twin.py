@@ -130,13 +130,13 @@ class TwinConfig:
     table_half: float = 0.40  #: m, square table top
     base_xy: tuple[float, float] = (-0.58, 0.0)  #: robot base on the floor, facing +x
     drop_xyz: tuple[float, float, float] = (-0.25, -0.58, 0.25)  #: release point over the box
-    #: cup tip at rest (the workspace file's home pose seeds its IK), the arm out of the
-    #: depth camera's view and out of its projector's: at (-0.45, -0.35, 0.35), the rest pose
-    #: until 2026-12-24, the forearm's projector shadow blanked 7 % of the workspace square
-    #: (the table's near right corner) in the first head view and 45 % of what the view
-    #: turned right sees, and level-1 objects lying there were never seen; here none in
-    #: the first and the left view, 11 % in the right (tests/deploy/test_twin_sensing.py)
-    home_xyz: tuple[float, float, float] = (-0.5, -0.45, 0.35)
+    #: cup tip at rest, out of the camera's view (of the workspace file's home pose, which
+    #: seeds its IK). Not out of its projector's light: the forearm's shadow blanks 7 % of
+    #: the workspace square (the table's near right corner) in the first head view. A rest
+    #: pose clear of it, (-0.5, -0.45, 0.35), was measured on 2026-12-24 and not kept:
+    #: level 1 picked 6 more objects, level-2 bins fewer (docs/deploy.md, "The arm out of
+    #: the projector's light")
+    home_xyz: tuple[float, float, float] = (-0.45, -0.35, 0.35)
     timestep: float = 1.0 / 240.0  #: s per control step (drive targets, monitors, video)
     #: physics steps per control step (PhysX then steps timestep / substeps), to check how
     #: far an outcome depends on the integration step. The clutter is still made at

@@ -94,21 +94,22 @@ def _workspace_hidden(tw, half: float = 0.25) -> float:
     return float(((d <= 0) | (d < pc[inside, 2] - 0.02)).mean())
 
 
-def test_the_arm_at_rest_hides_no_workspace_from_the_depth_camera():
+def test_the_arm_near_the_head_shades_the_table_from_the_projector():
     """The Carmine's projector sits 7.5 cm right of its camera, so an arm near the head
-    throws a wide shadow across the table: at the old rest pose (tip at (-0.45, -0.35,
-    0.35)) the forearm blanked the table's near right corner in the first view (7 % of the
-    workspace square), where level-1 objects were never seen, and 45 % of what the view
-    turned right sees. At the twin's rest pose the first view and the left one see all of
-    it; the view turned towards the arm loses a little."""
+    throws a wide shadow across the table where the camera itself sees the table: at the
+    twin's rest pose (tip at (-0.45, -0.35, 0.35)) the first view loses the table's near
+    right corner (7 % of the workspace square) and the view turned right 45 %; with the
+    arm rested 10 cm further right (-0.5, -0.45, 0.35) the first and the left view lose
+    none and the right one about a tenth. With exact depth the shadow is gone (the arm
+    itself hides little of the first view)."""
     from deploy.robot.twin import SimFetch, TwinConfig
     from deploy.views import ViewConfig
 
     left, right = ViewConfig().offsets
     assert left[0] > 0 > right[0]  # pan: + turns left, away from the arm's side (-y)
 
-    def hidden(home):
-        tw = SimFetch(TwinConfig(num_objects=0, calibration=CalibrationError.none(), **home))
+    def hidden(**kw):
+        tw = SimFetch(TwinConfig(num_objects=0, calibration=CalibrationError.none(), **kw))
         try:
             h0, out = tw.head_positions(), []
             for off in [(0.0, 0.0), left, right]:
@@ -118,7 +119,8 @@ def test_the_arm_at_rest_hides_no_workspace_from_the_depth_camera():
         finally:
             tw.close()
 
-    first, to_left, to_right = hidden({})
-    assert first < 0.002 and to_left < 0.002 and to_right < 0.15, (first, to_left, to_right)
-    old = hidden(dict(home_xyz=(-0.45, -0.35, 0.35)))
-    assert old[0] > 0.05 and old[2] > 0.3, old  # what the test guards against
+    first, to_left, to_right = hidden()
+    assert first > 0.05 and to_left < 0.002 and to_right > 0.3, (first, to_left, to_right)
+    aside = hidden(home_xyz=(-0.5, -0.45, 0.35))
+    assert aside[0] < 0.002 and aside[1] < 0.002 and aside[2] < 0.15, aside
+    assert hidden(depth_model="ideal")[0] < 0.01
