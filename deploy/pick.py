@@ -691,6 +691,31 @@ def extra_looks(robot: Robot, take, views: ViewConfig, timings: dict[str, float]
     return out
 
 
+def aside_looks(
+    robot: Robot, planner: Planner, take, views: ViewConfig, timings: dict[str, float]
+) -> list[Look]:
+    """The arm to the workspace's ``aside`` pose, the first view and the extra ones from
+    there, and the arm back where it was. The moves run between two poses beside the table
+    (the rest pose and one 10 cm further out in the twin), clear of it; where one stops,
+    the looks taken so far are kept and the arm holds."""
+    t, spent = time.perf_counter(), timings.get("views", 0.0)
+    q0 = robot.joint_positions()
+    out: list[Look] = []
+    went = robot.execute(planner.segment(q0, np.array(robot.workspace.aside)))
+    if went.completed:
+        look = take()
+        if look is not None:
+            out.append(look)
+        out += extra_looks(robot, take, views, timings)
+        back = robot.execute(planner.segment(robot.joint_positions(), q0))
+        if not back.completed:
+            log.warning("the arm did not get back from the aside pose: %s", back.reason)
+    else:
+        log.info("aside pose skipped: %s", went.reason)
+    timings["views"] = spent + time.perf_counter() - t  # the extra looks' time within it
+    return out
+
+
 def attempt(
     robot: Robot,
     cup,
@@ -746,6 +771,19 @@ def attempt(
         looks += extra_looks(robot, take, views, timings)
         if len(looks) == 1:
             break
+    if (
+        found.plan is None
+        and views.mode == "fallback"
+        and views.aside
+        and robot.workspace.aside
+        and len(looks) > 1  # every view from the rest pose was taken
+    ):
+        # nothing plannable in any view from the rest pose: the arm itself may shade part
+        # of the table from the depth camera's projector, so look again with it aside
+        more = aside_looks(robot, planner, take, views, timings)
+        if more:
+            looks += more
+            found = rank_and_plan(robot, cup, cfg, policy, planner, looks, memory, timings)
     if found.want is None:
         return None
     obs = first.obs

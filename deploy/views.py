@@ -41,6 +41,11 @@ class ViewConfig:
     #: one extra view per (pan, tilt) offset (rad) from the head pose of the first view;
     #: the head goes back to that pose afterwards
     offsets: tuple[tuple[float, float], ...] = ((0.35, 0.08), (-0.35, 0.08))
+    #: in "fallback", when no view from the rest pose shows anything plannable either, the
+    #: arm moves to the workspace's ``aside`` pose (out of the projector's light), the
+    #: views are taken again from there, and the arm goes back (a workspace without one:
+    #: never)
+    aside: bool = True
     #: m: two views' points this close are the same surface (the calibration error moves a
     #: view by a few mm, the depth noise by a few more at 1 m)
     match_radius: float = 0.008

@@ -17,6 +17,10 @@ drop_xyz: [-0.25, -0.58, 0.25]         # where held objects are released (over a
 # [0.3629, -0.4444, -1.221, 1.9844, -1.5632, -2.823, 1.4413, 1.0884] held the upper arm
 # 1-3 mm from the head's collision mesh
 home: [0.386, -0.633, -0.196, -2.242, 2.038, -2.099, -2.045, 2.251]
+# where the arm goes to look again when no view from the rest pose shows anything
+# plannable (--views fallback): the cup 10 cm further right, at (-0.5, -0.45, 0.35), the arm
+# out of the projector's light in the first and the left head view; [] for never
+aside: [0.386, -0.837, -0.182, -2.13, 1.785, -1.904, -2.061, 2.355]
 # a bin the objects lie in: [centre x, centre y, inner x, inner y, wall height, wall
 # thickness] in the table frame; [] for objects on the table. Its walls are never targets
 # and nudges push inside it. The twin's bins: [0, 0, 0.40, 0.40, 0.12, 0.01]

@@ -137,6 +137,10 @@ class TwinConfig:
     #: level 1 picked 6 more objects, level-2 bins fewer (docs/deploy.md, "The arm out of
     #: the projector's light")
     home_xyz: tuple[float, float, float] = (-0.45, -0.35, 0.35)
+    #: cup tip of the arm's pose for looking again (``Workspace.aside``): 10 cm further right
+    #: than at rest, out of the projector's light in the first and the left view (the right
+    #: one loses about a tenth of the workspace square); None: no such pose
+    aside_xyz: tuple[float, float, float] | None = (-0.5, -0.45, 0.35)
     timestep: float = 1.0 / 240.0  #: s per control step (drive targets, monitors, video)
     #: physics steps per control step (PhysX then steps timestep / substeps), to check how
     #: far an outcome depends on the integration step. The clutter is still made at
@@ -246,13 +250,15 @@ class SimFetch:
         self.bin_spec = asdict(clutter.config.bin) if cfg.bin else None
         self._load_robot()
         self.kinematics = FetchKinematics(self.model, self.base_pose, self.limits.bounds)
-        self.home = self._home_pose()
+        self.home = self._home_pose(cfg.home_xyz, "home_xyz")
+        aside = None if cfg.aside_xyz is None else self._home_pose(cfg.aside_xyz, "aside_xyz")
         bx, by = cfg.base_xy
         self.workspace = Workspace(
             base_xyz=(bx, by, -cfg.table_height),
             table_half=cfg.table_half,
             drop_xyz=cfg.drop_xyz,
             home=tuple(float(x) for x in self.home),
+            aside=() if aside is None else tuple(float(x) for x in aside),
             bin=()
             if self.bin_spec is None
             else (
@@ -397,8 +403,9 @@ class SimFetch:
         self._target = q.copy()
         self._apply_targets(q, np.zeros_like(q))
 
-    def _home_pose(self) -> np.ndarray:
-        """The arm at rest beside the table, above its top and out of the camera's view."""
+    def _home_pose(self, xyz, name: str) -> np.ndarray:
+        """The arm with its cup at ``xyz`` pointing down (at rest beside the table, above its
+        top and out of the camera's view), IK seeded with the real robot's rest pose."""
         from deploy.planning.planner import arm_spheres, body_collision, self_collision
         from deploy.robot.workspace import load_workspace
 
@@ -411,13 +418,13 @@ class SimFetch:
             ]
         )
         seeds[1:, 0] = TUCK[0]
-        r = self.kinematics.ik(np.array(self.cfg.home_xyz), np.array([0.0, 0.0, -1.0]), seeds)
+        r = self.kinematics.ik(np.array(xyz), np.array([0.0, 0.0, -1.0]), seeds)
         if r.q is None:
-            raise RuntimeError(f"the home pose {self.cfg.home_xyz} is out of the arm's reach")
+            raise ConfigError(f"{name} {xyz}: out of the arm's reach")
         c, rad = arm_spheres(self.kinematics, r.q[None])
         why = self_collision(c, rad) or body_collision(self.kinematics, r.q[None], c, rad)
         if why is not None:
-            raise ConfigError(f"home_xyz {self.cfg.home_xyz}: the arm at rest there: {why}")
+            raise ConfigError(f"{name} {xyz}: the arm there: {why}")
         return r.q
 
     def _look_at_table(self, torso: float) -> np.ndarray:

@@ -39,6 +39,12 @@ class Workspace:
     drop_xyz: tuple[float, float, float] = (-0.25, -0.58, 0.25)  #: release point over the box
     #: the arm's rest pose (torso + arm joints): beside the table, out of the camera's view
     home: tuple[float, ...] = ()
+    #: an arm pose (torso + arm joints) out of the depth camera's view *and* its projector's
+    #: light, where the arm goes to look again when no view from the rest pose shows
+    #: anything plannable (``ViewConfig.aside``); () for none. An arm near the head shades
+    #: the table from a structured-light projector: the twin's rest pose blanks 7 % of the
+    #: workspace square in the first view (docs/deploy.md)
+    aside: tuple[float, ...] = ()
     #: a bin the objects lie in, as centre x, y, inner size x, y, wall height and wall
     #: thickness (m, table frame, on the table top); () for none. Its walls are not targets
     #: and a nudge pushes within it (deploy.pick, deploy.nudge)
@@ -52,6 +58,11 @@ class Workspace:
             )
         if self.bin and not all(v > 0 for v in self.bin[2:]):
             raise WorkspaceError(f"bin {list(self.bin)}: its sizes must be > 0")
+        if self.aside and self.home and len(self.aside) != len(self.home):
+            raise WorkspaceError(
+                f"aside {list(self.aside)}: one value per joint of home ({len(self.home)}), "
+                "or [] for none"
+            )
 
     @property
     def inside(self) -> np.ndarray:

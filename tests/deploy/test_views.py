@@ -186,3 +186,42 @@ def test_a_run_ends_only_when_no_view_shows_a_target(tmp_path):
             row = replay_log(log)["rows"][0]
             assert row["views"] == 3 and row["same_ranking"], row
         t.close()
+
+
+def test_the_arm_steps_aside_to_see_what_its_projector_shadow_hides():
+    """A box at the table's near right corner: in the first view it lies in the projector
+    shadow of the arm at rest (no depth on it), the other two views do not see it. Without
+    the aside look the run finds nothing; with it (the default) the arm moves to the
+    workspace's ``aside`` pose, the views from there find the box, the loop picks it, and
+    the arm is back at rest for the next attempt."""
+    from deploy.pick import NoMatchError
+    from deploy.robot.twin import CalibrationError, SimFetch, TwinConfig
+
+    def twin():
+        cfg = TwinConfig(num_objects=0, depth_model="carmine", calibration=CalibrationError())
+        t = SimFetch(cfg)
+        box = trimesh.creation.box((0.05, 0.05, 0.04))
+        box.apply_translation([-0.13, -0.24, 0.02])
+        (t.box_id,) = t.add_parts([("box", box, True)])
+        return t
+
+    t = twin()
+    try:
+        obs = t.observe()
+        box = obs.seg == t.box_id
+        assert box.sum() > 1000 and not (obs.depth[box] > 0).any()  # seen, but in shadow
+        assert t.workspace.aside
+        cfg = PickConfig(max_attempts=2, views=ViewConfig(aside=False))
+        with pytest.raises(NoMatchError, match="sees 0 object"):
+            pick_all(t, t.cup, cfg, oracle=t)
+    finally:
+        t.close()
+    t = twin()
+    try:
+        res = pick_all(t, t.cup, PickConfig(max_attempts=2), oracle=t)
+        assert res.attempts and res.attempts[0].object_id == t.box_id
+        assert res.successes == 1 and res.cleared
+        assert len(res.attempts[0].details["views"]) == 6  # three from rest, three aside
+        assert np.abs(t.joint_positions() - np.array(t.workspace.home)).max() < 0.05
+    finally:
+        t.close()
