@@ -3,7 +3,9 @@
 Rays along the tool's outline (its outer ring and axis, from the bellows' back plane
 backwards for the tool length) and along the bellows (from the lip ring back to the tool);
 any hit of any geometry, target included, means the tool cannot be there. Points sampled on
-the tool are also tested for lying inside a solid, which a ray starting inside one misses."""
+the tool are also tested for lying inside a solid, which a ray starting inside one misses.
+The cup stands where its lip rests: off the contact point by the target's highest point
+under the lip ring (0 on a flat or convex target; the sag on a concave one)."""
 
 from __future__ import annotations
 
@@ -51,8 +53,26 @@ def collision_check(
     circle = np.stack([np.cos(phi), np.sin(phi)], axis=1)
     ring = np.concatenate([circle * cup.tool_radius, np.zeros((1, 2))])  # outline + axis
 
+    tgt = grasps.object_id[:, None]
+    # where the lip rests: on a concave target (a bowl's inside) or a rough observed surface
+    # the lip ring touches the target before the contact point does, so the bellows and the
+    # tool stand off by the target's highest point under the lip. Rays along the approach
+    # from the seal rays' plane (cup.standoff behind the contact) onto the lip ring; only
+    # the target counts here (another object there is a collision, found below). Without
+    # it, the bellows' rays from 2 mm off the contact plane hit the target itself inside
+    # every bowl of under 56 mm radius, and on noisy depth on flat tops
+    o_lip = grasps.position[:, None, :] - cup.standoff * a[:, None, :]
+    o_lip = o_lip + cup.radius * (
+        circle[None, :, 0, None] * maj[:, None, :] + circle[None, :, 1, None] * mnr[:, None, :]
+    )
+    h_lip = geom.cast(o_lip, np.broadcast_to(a[:, None, :], o_lip.shape))
+    t_lip = h_lip.t.reshape(m, -1)
+    on_target = (h_lip.ids.reshape(m, -1) == tgt) & np.isfinite(t_lip)
+    rest = np.where(on_target, cup.standoff - t_lip, 0.0).max(axis=1).clip(0.0, None)
+    base = grasps.position - rest[:, None] * a
+
     def at(offsets, back):
-        c = grasps.position - back * a
+        c = base - back * a
         return (
             c[:, None, :]
             + offsets[None, :, 0, None] * maj[:, None, :]
@@ -75,7 +95,6 @@ def collision_check(
     inside = geom.inside(samples).any(axis=1)
     hit = np.concatenate([hit_tool, hit_cup], axis=1)
     ids = np.concatenate([h_tool.ids.reshape(m, -1), h_cup.ids.reshape(m, -1)], axis=1)
-    tgt = grasps.object_id[:, None]
     reason = np.full(m, OK, np.int8)
     reason[inside] = INSIDE_SOLID
     reason[(hit & (ids == tgt)).any(axis=1)] = HITS_TARGET

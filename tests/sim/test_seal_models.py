@@ -126,6 +126,57 @@ def test_collision_reasons_tell_ground_from_neighbour():
     assert r.ok[0] and r.reason[0] == cc.OK
 
 
+def _bowl(r_in: float, wall: float = 0.006):
+    """A spherical bowl open at the top (as sim.objects.procedural's), its centre at
+    ``r_in + wall`` above the ground."""
+    outer = trimesh.creation.icosphere(subdivisions=5, radius=r_in + wall)
+    inner = trimesh.creation.icosphere(subdivisions=5, radius=r_in)
+    cut = box([4 * r_in, 4 * r_in, 2 * r_in], [0, 0, 0.35 * (r_in + wall) + r_in])
+    bowl = trimesh.boolean.difference([outer, inner, cut], engine="manifold")
+    bowl.apply_translation([0, 0, r_in + wall])
+    return bowl
+
+
+@pytest.mark.parametrize("r_in", [0.044, 0.049, 0.069])
+def test_the_cup_rests_on_its_lip_inside_a_bowl(r_in):
+    """Inside a bowl the lip ring touches before the contact point (a sag of 1.6 to 2.6 mm
+    for these radii): the bellows stand off by that much, they do not hit the bowl. The
+    2 mm clearance alone put the bellows inside every bowl of under 56 mm radius."""
+    z = 0.006  # the bowl's inside bottom, its centre at r_in + 0.006
+    g = top_grasp(0, 0, z)
+    geom = SceneGeometry({1: _bowl(r_in)})
+    r = cc.collision_check(geom, g, CUP)
+    assert r.ok[0], cc.REASONS[int(r.reason[0])]
+    assert seal.simsuction_seal(geom, g, CUP).ok[0]  # and the lip seals there
+    # tilted 25 deg onto the bowl's side, along its normal: still free
+    n = np.array([np.sin(np.radians(25)), 0.0, -np.cos(np.radians(25))])
+    side = Grasps([1], [[0, 0, z + r_in] + r_in * n], frame_from_approach(n[None]))
+    assert cc.collision_check(geom, side, CUP).ok[0]
+
+
+def test_a_well_narrower_than_the_tool_still_collides():
+    """The lip fits a 18 mm well's flat bottom, the 20 mm tool behind it does not: resting
+    on the lip must not excuse the tool hitting the target's own walls."""
+    block = box([0.1, 0.1, 0.06], [0, 0, 0.03])
+    for radius, depth, ok in ((0.018, 0.04, False), (0.03, 0.04, True), (0.018, 0.015, True)):
+        well = trimesh.creation.cylinder(radius=radius, height=2 * depth, sections=64)
+        well.apply_translation([0, 0, 0.06])
+        geom = SceneGeometry({1: trimesh.boolean.difference([block, well], engine="manifold")})
+        r = cc.collision_check(geom, top_grasp(0, 0, 0.06 - depth), CUP)
+        assert r.ok[0] == ok, (radius, depth, cc.REASONS[int(r.reason[0])])
+        if not ok:
+            assert r.reason[0] == cc.HITS_TARGET
+
+
+def test_a_neighbour_under_the_lip_is_not_a_rest():
+    """Only the target lifts the lip: a neighbour's edge rising under the ring is the
+    bellows striking it."""
+    low = box([0.1, 0.1, 0.03], [0, 0, 0.015])
+    step = box([0.05, 0.1, 0.035], [0.037, 0, 0.0175])  # 5 mm above the target, under the lip
+    r = cc.collision_check(SceneGeometry({1: low, 2: step}), top_grasp(0, 0, 0.03), CUP)
+    assert not r.ok[0] and r.reason[0] == cc.HITS_OTHER
+
+
 def test_sealable_spots_tell_a_free_top_from_a_rod_and_a_covered_box():
     """The twin oracle's static bound for why an object was left: a free box top seals,
     a rod narrower than the cup does not (whatever side is up), nor a box whose top is
