@@ -58,6 +58,19 @@ class GeometricConfig:
     #: a plane whose fragments span support_span both ways and with fewer than this
     #: fraction of the pixels inside their image hull behind it bounds the scene: support
     max_behind: float = 0.01
+    #: a wide region or a fragment of a plane's inliers is part of it only when at least
+    #: ``min_facing`` of its pixels face the plane's way within ``plane_normal_deg`` (a
+    #: normal constraint, as in PCL's normal-plane model, judged per region: pixel by pixel
+    #: it would cut the table's pixels next to every object, whose normals straddle the
+    #: edge; a bin's walls and rim, thin strips seen edge-on, are not judged). A shallow
+    #: dish on a bin's floor lies within the noise band of a plane through it, 2-3 deg off
+    #: the floor, whose fragments then span the bin; its inside faces up to 50 deg away
+    plane_normal_deg: float = 25.0
+    min_facing: float = 0.7
+    #: a fragment of a support plane whose mean distance from it exceeds this share of the
+    #: inlier tolerance lies off the plane: a dish's inside bottom, one wall (6 mm) above
+    #: the floor, is within the tolerance pixel by pixel but not on average
+    fragment_offset: float = 0.5
     min_fragment_pixels: int = 30  #: a support plane's inlier region this large is support
     #: a wide region must fill this much of its image hull (a bin's rim is a ring)
     min_fill: float = 0.35
@@ -99,9 +112,9 @@ class GeometricSegmenter:
         depth = np.asarray(depth, np.float32)
         pts = _points(depth, K)
         valid = depth > 0
-        fg = valid & ~self._support(pts, valid, float(K[0, 0]))
         smooth = _smooth_depth(depth)
         normals = _normals(_points(smooth, K), valid, g.normal_step)
+        fg = valid & ~self._support(pts, valid, float(K[0, 0]), normals)
         cut = self._boundaries(pts, smooth, normals, rgb, fg)
         # thin leftovers (the edges of removed planes, a bin's rim) seed nothing
         core = ndimage.binary_opening(fg & ~cut, iterations=1)
@@ -154,7 +167,9 @@ class GeometricSegmenter:
         return out
 
     # ----------------------------------------------------------------- stages
-    def _support(self, pts: np.ndarray, valid: np.ndarray, fpx: float) -> np.ndarray:
+    def _support(
+        self, pts: np.ndarray, valid: np.ndarray, fpx: float, normals: np.ndarray
+    ) -> np.ndarray:
         """(H, W) bool: pixels on a large plane (table, bin floor and walls, floor).
 
         RANSAC finds planes in a strided sample of the cloud; a plane's inliers (at full
@@ -162,7 +177,9 @@ class GeometricSegmenter:
         a region is support when it is large: wider than ``support_span`` along both of its
         principal directions (a table, a floor), or, once a ground is known, longer than
         that and narrower than ``max_wall_height`` (a bin's wall or rim). A plane through several objects'
-        faces at one height has many inliers but no large connected region."""
+        faces at one height has many inliers but no large connected region. An inlier
+        must also face the plane's way (``normals``, (H, W, 3) in the camera frame, 0 where
+        unknown: :attr:`GeometricConfig.plane_normal_deg`)."""
         import open3d as o3d
 
         g = self.geo
@@ -194,6 +211,7 @@ class GeometricSegmenter:
             d = float(plane[3]) / np.linalg.norm(plane[:3])
             dist = np.abs(pts.reshape(-1, 3) @ n + d).reshape(h, w)
             on = valid & ~support & (dist < tol)
+            facing = _facing(normals, n, g.plane_normal_deg)
             regions, k = ndimage.label(on)
             if not k:
                 remaining &= ~(dist < max(g.plane_dist, 1e-4))
@@ -202,6 +220,7 @@ class GeometricSegmenter:
             level, upright = up > np.cos(np.deg2rad(10)), up < np.sin(np.deg2rad(15))
             accepted = False
             sizes = np.bincount(regions.ravel(), minlength=k + 1)
+            share = _share(facing, regions, k)
             for r in np.nonzero(sizes >= g.min_support_pixels)[0]:
                 if r == 0:
                     continue
@@ -212,6 +231,7 @@ class GeometricSegmenter:
                 wide = (
                     min(span) > g.support_span
                     and m.sum() > g.min_fill * (_image_hull(m) & valid).sum()
+                    and share[r] >= g.min_facing
                 )
                 # a bin's wall: upright, long and narrow
                 wall = upright and max(span) > g.support_span and min(span) < g.max_wall_height
@@ -227,27 +247,35 @@ class GeometricSegmenter:
                     support |= m & ~ndimage.binary_opening(m, iterations=r_px)
             if ground is None or level or upright:
                 before = support.sum()
-                accepted = self._bounding(pts, valid, regions, sizes, n, d, tol, accepted, support)
+                accepted = self._bounding(
+                    pts, valid, regions, sizes, n, d, tol, accepted, support, share
+                )
                 if ground is None and accepted and support.sum() > before:
                     ground, gd = n, d
             # the plane's sample points are done with, whether support or an object's face
             remaining &= ~(dist < max(g.plane_dist, 1e-4))
             remaining &= ~support
         if ground is not None:
-            self._floor(pts, valid, support, ground, gd, tol)
+            self._floor(pts, valid, support, ground, gd, tol, normals)
         return support
 
-    def _bounding(self, pts, valid, regions, sizes, n, d, tol, accepted, support) -> bool:
+    def _bounding(self, pts, valid, regions, sizes, n, d, tol, accepted, support, share) -> bool:
         """Adds to ``support`` (in place) the fragments of plane (n, d) when it is support
-        (``accepted``) or bounds the scene (see the module docstring); whether it is."""
+        (``accepted``) or bounds the scene (see the module docstring); whether it is.
+        ``share``: per region of ``regions``, the share of its pixels facing the plane's
+        way (:func:`_share`)."""
         g = self.geo
         h, w = valid.shape
+        side = (pts.reshape(-1, 3) @ n + d).reshape(h, w) * (np.sign(d) or 1.0)
         big = np.nonzero(sizes >= g.min_fragment_pixels)[0]
-        frag = np.isin(regions, big[big > 0])
+        big = big[(big > 0) & (share[big] >= g.min_facing)]
+        if len(big):  # on the plane on average, not only within its noise band
+            off = np.abs(ndimage.mean(side, regions, big))
+            big = big[off <= g.fragment_offset * np.asarray(ndimage.mean(tol, regions, big))]
+        frag = np.isin(regions, big)
         if not frag.any():
             return accepted
         hull = _image_hull(frag)
-        side = (pts.reshape(-1, 3) @ n + d).reshape(h, w) * (np.sign(d) or 1.0)
         behind = valid & hull & (side < -3 * tol)  # beyond the plane, seen from the camera
         bounds = behind.sum() < g.max_behind * max(int((valid & hull).sum()), 1)
         if not accepted and bounds and min(_spans(pts[frag])) > g.support_span:
@@ -256,7 +284,7 @@ class GeometricSegmenter:
             support |= frag & hull
         return accepted
 
-    def _floor(self, pts, valid, support, ground, gd, tol) -> None:
+    def _floor(self, pts, valid, support, ground, gd, tol, normals) -> None:
         """A bin's floor (in place into ``support``): the lowest level plane above the
         ground, seen in fragments between the objects, that bounds the scene. RANSAC
         rarely proposes it in a full bin: planes through the pile's many faces hold more
@@ -268,6 +296,7 @@ class GeometricSegmenter:
         if left.sum() < g.min_support_pixels:
             return
         hist, edges = np.histogram(height[left], bins=np.arange(0.003, 0.15, 0.004))
+        facing = _facing(normals, ground, g.plane_normal_deg)  # the floor is level
         for i in np.argsort(-hist)[:3]:
             if hist[i] < g.min_support_pixels:
                 break
@@ -287,6 +316,7 @@ class GeometricSegmenter:
                 tol,
                 False,
                 support,
+                _share(facing, regions, k),
             ):
                 return
 
@@ -372,6 +402,20 @@ def _smooth_depth(depth: np.ndarray) -> np.ndarray:
     d = np.asarray(depth, np.float32)
     s = cv2.bilateralFilter(d, 7, 0.01, 3.0)
     return np.where(d > 0, s, 0.0).astype(np.float32)
+
+
+def _share(mask: np.ndarray, regions: np.ndarray, k: int) -> np.ndarray:
+    """(k + 1,) share of each region's pixels (labels 0..k of ``regions``) in ``mask``."""
+    total = np.bincount(regions.ravel(), minlength=k + 1)
+    inside = np.bincount(regions.ravel(), weights=mask.ravel(), minlength=k + 1)
+    return inside / np.maximum(total, 1)
+
+
+def _facing(normals: np.ndarray, n: np.ndarray, max_deg: float) -> np.ndarray:
+    """(H, W) bool: the normal lies within ``max_deg`` of the plane normal ``n`` (either
+    sign), or is unknown (0)."""
+    c = np.abs(normals @ np.asarray(n, np.float32))
+    return (c >= np.cos(np.deg2rad(max_deg))) | ~np.any(normals != 0, axis=-1)
 
 
 def _normals(p: np.ndarray, valid: np.ndarray, step: int) -> np.ndarray:

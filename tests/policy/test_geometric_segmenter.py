@@ -132,6 +132,67 @@ def test_a_box_level_with_the_bins_rim_keeps_its_top(geometric):
     assert [np.array_equal(a.mask, b.mask) for a, b in zip(inst, again, strict=True)] == [True]
 
 
+def test_a_plane_through_a_dish_nearly_level_with_the_floor_leaves_the_dish(geometric):
+    """A shallow dish (sim.objects.procedural's bowl: 2 cm tall) on a bin's floor lies in
+    the noise band of a plane 2 deg off the floor through it, whose fragments span the bin
+    and bound the scene: RANSAC proposed such a plane in a level-2 bin and the dish went
+    to the support (twin, scene 1000, the last frame: 2059 of its 2297 pixels). The
+    dish's inside faces up to 50 deg from the plane and lies off it on average, so only
+    the floor's fragments are support; without those two rules a third of the dish is."""
+    import dataclasses
+
+    from scipy import ndimage
+
+    from policy.segmentation.geometric import (
+        GeometricConfig,
+        GeometricSegmenter,
+        _facing,
+        _normals,
+        _points,
+        _share,
+        _smooth_depth,
+    )
+    from sim.objects.procedural import bowl
+
+    wall, h, inner = 0.01, 0.12, 0.38
+    parts = [box([inner + 2 * wall, inner + 2 * wall, wall], [0, 0, wall / 2])]
+    for sx, sy in ((1, 0), (-1, 0), (0, 1), (0, -1)):
+        ext = [wall, inner + 2 * wall, h] if sx else [inner + 2 * wall, wall, h]
+        parts.append(box(ext, [sx * (inner + wall) / 2, sy * (inner + wall) / 2, h / 2 + wall]))
+    dish = bowl(np.random.default_rng(0))
+    dish.apply_translation([0.0, 0.0, wall - dish.bounds[0, 2]])
+    v = scene(
+        {50: trimesh.util.concatenate(parts), 1: dish},
+        {50: "grey", 1: "white"},
+        eye=(-0.42, 0.02, 0.67),
+        target=(0.0, 0.0, 0.0),
+    )
+    pts = _points(v.depth, v.K)
+    valid = v.depth > 0
+    normals = _normals(_points(_smooth_depth(v.depth), v.K), valid, 3)
+    # the plane: the floor tilted 2 deg about the x axis, through the dish 30 % up its height
+    tilt = np.radians(2.0)
+    n_w = np.array([0.0, -np.sin(tilt), np.cos(tilt)])
+    c = np.array([0.0, 0.0, wall + 0.3 * (dish.bounds[1, 2] - wall)])
+    R, t = v.cam_to_world[:3, :3], v.cam_to_world[:3, 3]
+    n = R.T @ n_w
+    d = float(n_w @ (t - c))
+    tol = 0.005 + 0.004 * pts[..., 2] ** 2
+    band = np.abs(pts.reshape(-1, 3) @ n + d).reshape(valid.shape) < tol
+    regions, k = ndimage.label(valid & band)
+    sizes = np.bincount(regions.ravel(), minlength=k + 1)
+    on_dish = v.seg == 1
+    assert (on_dish & band).sum() > 0.3 * on_dish.sum()  # a third of the dish is in its band
+    off = dataclasses.replace(GeometricConfig(), min_facing=0.0, fragment_offset=np.inf)
+    taken = {}
+    for name, seg in (("rules", geometric), ("no rules", GeometricSegmenter(geo=off))):
+        support = np.zeros(valid.shape, bool)
+        share = _share(_facing(normals, n, seg.geo.plane_normal_deg), regions, k)
+        assert seg._bounding(pts, valid, regions, sizes, n, d, tol, False, support, share)
+        taken[name] = (support & on_dish).sum() / on_dish.sum()
+    assert taken["rules"] < 0.02 and taken["no rules"] > 0.3, taken
+
+
 @pytest.fixture(scope="module")
 def distractors():
     cyl = trimesh.creation.cylinder(radius=0.03, height=0.08, sections=48)
