@@ -16,6 +16,7 @@ import numpy as np
 from sim.grasp import Grasps
 from sim.suction.cup import CupSpec
 from sim.suction.geometry import SceneGeometry
+from sim.suction.seal import ring_points
 
 # failure reasons (int8 codes stored with every candidate), the first one found in this order
 OK, HITS_GROUND, HITS_OTHER, HITS_TARGET, INSIDE_SOLID = 0, 1, 2, 3, 4
@@ -48,11 +49,10 @@ def collision_check(
     m = len(grasps)
     if m == 0:
         return CollisionResult(np.zeros(0, bool), np.zeros(0, np.int8))
-    a, maj, mnr = grasps.rotation[:, :, 0], grasps.rotation[:, :, 1], grasps.rotation[:, :, 2]
+    a = grasps.rotation[:, :, 0]
     phi = 2 * np.pi * np.arange(n_around) / n_around
     circle = np.stack([np.cos(phi), np.sin(phi)], axis=1)
     ring = np.concatenate([circle * cup.tool_radius, np.zeros((1, 2))])  # outline + axis
-
     tgt = grasps.object_id[:, None]
     # where the lip rests: on a concave target (a bowl's inside) or a rough observed surface
     # the lip ring touches the target before the contact point does, so the bellows and the
@@ -61,10 +61,7 @@ def collision_check(
     # the target counts here (another object there is a collision, found below). Without
     # it, the bellows' rays from 2 mm off the contact plane hit the target itself inside
     # every bowl of under 56 mm radius, and on noisy depth on flat tops
-    o_lip = grasps.position[:, None, :] - cup.standoff * a[:, None, :]
-    o_lip = o_lip + cup.radius * (
-        circle[None, :, 0, None] * maj[:, None, :] + circle[None, :, 1, None] * mnr[:, None, :]
-    )
+    o_lip = ring_points(grasps, circle * cup.radius, cup.standoff)
     h_lip = geom.cast(o_lip, np.broadcast_to(a[:, None, :], o_lip.shape))
     t_lip = h_lip.t.reshape(m, -1)
     on_target = (h_lip.ids.reshape(m, -1) == tgt) & np.isfinite(t_lip)
@@ -72,12 +69,7 @@ def collision_check(
     base = grasps.position - rest[:, None] * a
 
     def at(offsets, back):
-        c = base - back * a
-        return (
-            c[:, None, :]
-            + offsets[None, :, 0, None] * maj[:, None, :]
-            + offsets[None, :, 1, None] * mnr[:, None, :]
-        )
+        return ring_points(grasps, offsets, back, base)
 
     # tool: from the back of the bellows, backwards along -approach
     o_tool = at(ring, cup.height)

@@ -53,10 +53,13 @@ def ring_offsets(cup: CupSpec) -> tuple[np.ndarray, np.ndarray]:
     return np.stack([r * np.cos(ph), r * np.sin(ph)], axis=1), r
 
 
-def _ring_points(grasps: Grasps, offsets: np.ndarray, back: float) -> np.ndarray:
-    """(M, V, 3) points at in-plane ``offsets``, ``back`` m behind each contact point."""
+def ring_points(
+    grasps: Grasps, offsets: np.ndarray, back: float, position: np.ndarray | None = None
+) -> np.ndarray:
+    """(M, V, 3) points at in-plane ``offsets`` (the cup frame's major and minor axes),
+    ``back`` m behind each contact point (or each of ``position``, (M, 3))."""
     a, maj, mnr = grasps.rotation[:, :, 0], grasps.rotation[:, :, 1], grasps.rotation[:, :, 2]
-    centre = grasps.position - back * a
+    centre = (grasps.position if position is None else position) - back * a
     return (
         centre[:, None, :]
         + offsets[None, :, 0, None] * maj[:, None, :]
@@ -194,7 +197,7 @@ def dexnet_seal(
     phi = 2 * np.pi * np.arange(n) / n
     offs = cup.radius * np.stack([np.cos(phi), np.sin(phi)], axis=1)
     back = cup.standoff
-    origins = _ring_points(grasps, offs, back)
+    origins = ring_points(grasps, offs, back)
     a = grasps.approach
     dirs = np.broadcast_to(a[:, None, :], origins.shape)
     t, hit_ok = _cast_target_only(geom, origins, dirs, grasps.object_id, back + 2 * cup.radius)
@@ -238,7 +241,7 @@ def dexnet_seal(
     if check_interior:
         offsets, _ = ring_offsets(CupSpec(**{**cup.to_dict(), "rings": 4, "vertices": 16}))
         inner = offsets[np.linalg.norm(offsets, axis=1) < cup.radius * 0.999]
-        o2 = _ring_points(grasps, inner, back)
+        o2 = ring_points(grasps, inner, back)
         t2, ok2 = _cast_target_only(
             geom,
             o2,
