@@ -4,7 +4,7 @@ Rays along the tool's outline (its outer ring and axis, from the bellows' back p
 backwards for the tool length) and along the bellows (from the lip ring back to the tool);
 any hit of any geometry, target included, means the tool cannot be there. Points sampled on
 the tool are also tested for lying inside a solid, which a ray starting inside one misses.
-The cup stands where its lip rests: off the contact point by the target's highest point
+The cup stands where its lip rests: off the contact point by the target's mean height
 under the lip ring (0 on a flat or convex target; the sag on a concave one)."""
 
 from __future__ import annotations
@@ -54,18 +54,22 @@ def collision_check(
     circle = np.stack([np.cos(phi), np.sin(phi)], axis=1)
     ring = np.concatenate([circle * cup.tool_radius, np.zeros((1, 2))])  # outline + axis
     tgt = grasps.object_id[:, None]
-    # where the lip rests: on a concave target (a bowl's inside) or a rough observed surface
-    # the lip ring touches the target before the contact point does, so the bellows and the
-    # tool stand off by the target's highest point under the lip. Rays along the approach
-    # from the seal rays' plane (cup.standoff behind the contact) onto the lip ring; only
-    # the target counts here (another object there is a collision, found below). Without
-    # it, the bellows' rays from 2 mm off the contact plane hit the target itself inside
-    # every bowl of under 56 mm radius, and on noisy depth on flat tops
+    # where the lip rests: on a concave target (a dish's inside) the lip ring touches the
+    # target before the contact point does, so the bellows and the tool stand off by the
+    # target's mean height under the lip ring (the sag). The mean, not the highest point:
+    # a contact plane tilted against the surface (one side of the ring higher) is the
+    # bellows swinging to conform, up to the clearance as before; the highest point let
+    # misaligned approaches on cones and blocks through (level 1 no seals 3 -> 11, code
+    # 9f3e814). Rays along the approach from the seal rays' plane (cup.standoff behind
+    # the contact) onto the lip ring; only the target counts here (another object there
+    # is a collision, found below). Without it, the bellows' rays from 2 mm off the
+    # contact plane hit the target itself inside every dish of under 56 mm radius
     o_lip = ring_points(grasps, circle * cup.radius, cup.standoff)
     h_lip = geom.cast(o_lip, np.broadcast_to(a[:, None, :], o_lip.shape))
     t_lip = h_lip.t.reshape(m, -1)
     on_target = (h_lip.ids.reshape(m, -1) == tgt) & np.isfinite(t_lip)
-    rest = np.where(on_target, cup.standoff - t_lip, 0.0).max(axis=1).clip(0.0, None)
+    height = np.where(on_target, cup.standoff - t_lip, 0.0).sum(axis=1)
+    rest = (height / np.maximum(on_target.sum(axis=1), 1)).clip(0.0, None)
     base = grasps.position - rest[:, None] * a
 
     def at(offsets, back):

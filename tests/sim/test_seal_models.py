@@ -168,6 +168,20 @@ def test_a_well_narrower_than_the_tool_still_collides():
             assert r.reason[0] == cc.HITS_TARGET
 
 
+@pytest.mark.parametrize("deg, ok", [(5.0, True), (12.0, False)])
+def test_a_cup_tilted_against_a_flat_top_rests_on_its_mean_not_its_high_side(deg, ok):
+    """Tilted against the surface one side of the lip ring is higher (15 mm x tan 12 deg =
+    3.2 mm): the bellows swing to conform up to the 2 mm clearance, not beyond; resting
+    on the high side would pass any tilt (it let misaligned cone grasps through)."""
+    low = box([0.1, 0.1, 0.03], [0, 0, 0.015])
+    a = np.array([[np.sin(np.radians(deg)), 0.0, -np.cos(np.radians(deg))]])
+    g = Grasps([1], [[0, 0, 0.03]], frame_from_approach(a))
+    r = cc.collision_check(SceneGeometry({1: low}), g, CUP)
+    assert r.ok[0] == ok
+    if not ok:
+        assert r.reason[0] == cc.HITS_TARGET
+
+
 def test_a_neighbour_under_the_lip_is_not_a_rest():
     """Only the target lifts the lip: a neighbour's edge rising under the ring is the
     bellows striking it."""
