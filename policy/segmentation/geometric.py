@@ -266,22 +266,28 @@ class GeometricSegmenter:
         way (:func:`_share`)."""
         g = self.geo
         h, w = valid.shape
-        side = (pts.reshape(-1, 3) @ n + d).reshape(h, w) * (np.sign(d) or 1.0)
         big = np.nonzero(sizes >= g.min_fragment_pixels)[0]
-        big = big[(big > 0) & (share[big] >= g.min_facing)]
-        if len(big):  # on the plane on average, not only within its noise band
-            off = np.abs(ndimage.mean(side, regions, big))
-            big = big[off <= g.fragment_offset * np.asarray(ndimage.mean(tol, regions, big))]
+        big = big[big > 0]
         frag = np.isin(regions, big)
         if not frag.any():
             return accepted
         hull = _image_hull(frag)
+        side = (pts.reshape(-1, 3) @ n + d).reshape(h, w) * (np.sign(d) or 1.0)
         behind = valid & hull & (side < -3 * tol)  # beyond the plane, seen from the camera
         bounds = behind.sum() < g.max_behind * max(int((valid & hull).sum()), 1)
+        known = accepted  # support already by one of its regions (a table, a wall)
         if not accepted and bounds and min(_spans(pts[frag])) > g.support_span:
             accepted = True
         if accepted and bounds:
-            support |= frag & hull
+            # whether the plane is support is judged on all its fragments, as before; of
+            # those, the ones that lie on it on average are support and, where only the
+            # fragments made it support, that face its way (a known table's fragments
+            # between objects are mostly edge pixels, whose normals straddle the edge)
+            off = np.abs(ndimage.mean(side, regions, big))
+            on = off <= g.fragment_offset * np.asarray(ndimage.mean(tol, regions, big))
+            if not known:
+                on &= share[big] >= g.min_facing
+            support |= np.isin(regions, big[on])
         return accepted
 
     def _floor(self, pts, valid, support, ground, gd, tol, normals) -> None:
