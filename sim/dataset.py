@@ -163,12 +163,16 @@ def _objects_key(objects: str) -> str:
 def _record(cfg: DatasetConfig, cup) -> dict:
     """What dataset.json holds: the settings, and the cup by content (a YAML path may be
     edited between runs), JSON-normalised so that a read-back record compares equal."""
+    from sim.suction.dynamics import SLERP_LIMIT_GAIN, SLERP_STIFFNESS_GAIN
     from sim.world import MAX_DEPENETRATION_VELOCITY
 
     d = asdict(cfg)
     d["objects"] = _objects_key(d["objects"])
     d["cup_spec"] = cup.to_dict()
-    d["physics"] = dict(max_depenetration_velocity=MAX_DEPENETRATION_VELOCITY)
+    d["physics"] = dict(
+        max_depenetration_velocity=MAX_DEPENETRATION_VELOCITY,
+        slerp_gains=[SLERP_STIFFNESS_GAIN, SLERP_LIMIT_GAIN],
+    )
     return json.loads(json.dumps(d))
 
 
@@ -227,12 +231,14 @@ def _first_scene_cup(out: Path) -> dict | None:
 #: what a setting recorded by no older dataset meant before it existed (the behaviour of
 #: the code then), so that such a dataset resumed under other physics is refused rather
 #: than mixed: PhysX's 10 / 1 solver iterations for a sealed object, its unbounded
-#: depenetration velocity (sim.world.MAX_DEPENETRATION_VELOCITY), and bellows as stiff
-#: pressed as pulled (LiftConfig.press_stiffness)
+#: depenetration velocity (sim.world.MAX_DEPENETRATION_VELOCITY), bellows as stiff
+#: pressed as pulled (LiftConfig.press_stiffness), and the bend drive passed to PhysX as
+#: specified, which realised a quarter of its stiffness (sim.suction.dynamics.SLERP_STIFFNESS_GAIN)
 LEGACY_SETTINGS = {
     "annotate.lift.solver_iterations": [10, 1],
     "annotate.lift.press_stiffness": None,
     "physics.max_depenetration_velocity": None,
+    "physics.slerp_gains": [1.0, 1.0],
 }
 
 

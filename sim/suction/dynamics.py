@@ -3,14 +3,16 @@
 A kinematic cup (no collision shapes: Q_collision already cleared the tool) is placed at the
 contact; if the seal model passed, a D6 drive joins cup and object at the contact frame:
 linear drives with the cup's stiffness and damping whose force is capped at the cup's
-force limit, a slerp drive capped at the torque limit, and a swing cone of the bend angle.
-The cup then lifts straight up with a trapezoidal velocity profile and holds.
+force limit, and a slerp drive whose stiffness bends the bellows to the bend angle at the
+torque limit, where it is capped. The cup then lifts straight up with a trapezoidal
+velocity profile and holds.
 
 PhysX D6 drives take ``force_limit`` as an impulse per step, so F newtons are passed as
 F * timestep. PhysX has no break force for drives: a capped drive simply stretches, so the
 seal is declared broken when the joint stretches beyond what the capped force allows
-(``break_stretch`` times force_limit / stiffness) or bends past the bend angle; then the
-drive is removed and the object falls.
+(``break_stretch`` times force_limit / stiffness) or bends past the bend angle (a moment
+above the torque limit: the capped drive gives way); then the drive is removed and the
+object falls.
 
 Every trial starts from the same settled state (``PhysxSystem.pack`` / ``unpack``).
 """
@@ -33,6 +35,20 @@ REASONS = {
     BROKE_BEND: "seal broke (bend/torque)",
     NOT_LIFTED: "object did not rise",
 }
+
+
+#: PhysX's slerp drive is a spring on the vector part of the relative rotation's
+#: quaternion (sin(angle / 2), about half the angle), in constraint rows that see half the
+#: angular velocity: a stiffness (and damping) k gives a moment of about k / 4 per radian,
+#: and a limit L holds a moment of L / 2 (measured in SAPIEN 3.0.3, a bar held at one end:
+#: 0.05-0.5 N m bent it 4.2x further than the moment over k, and 0.29 N m broke a seal
+#: specified to hold 0.6). The joint passes 4 k and 2 L, so that the bellows bend as the
+#: cup specifies (``tests/sim/test_dynamics.py``). Until 2026-12-24 it passed k and L: the
+#: seal gave way at about a third of its torque limit. SAPIEN's ``set_limit_cone`` sets
+#: PhysX's swing limit without limiting the swing axes, so a cone limit would do nothing;
+#: the bend is held by the drive alone.
+SLERP_STIFFNESS_GAIN = 4.0
+SLERP_LIMIT_GAIN = 2.0
 
 
 @dataclass(frozen=True)
@@ -100,7 +116,7 @@ class DynamicsResult:
 
 class SuctionJoint:
     """A sealed cup: a D6 drive between the cup body and an object at the contact, with the
-    cup's stiffness, damping, force and torque limits and bend cone, and the seal-break test.
+    cup's stiffness, damping, force and torque limits and bend stiffness, and the seal-break test.
     The dataset's dynamics check and the robot twin share it, so they share the physics."""
 
     def __init__(
@@ -140,9 +156,14 @@ class SuctionJoint:
             self.drive.set_drive_property_z,
         ):
             setter(cup.stiffness, cup.damping, f_imp)
+        # the bellows bend by the moment over this stiffness, reaching the bend angle at the
+        # torque limit; past it the capped drive gives way and the bend grows to the break
         k_rot = cup.torque_limit / max(cup.bend_angle, 1e-3)
-        self.drive.set_drive_property_slerp(k_rot, k_rot * 0.05, t_imp)
-        self.drive.set_limit_cone(cup.bend_angle, cup.bend_angle)
+        self.drive.set_drive_property_slerp(
+            SLERP_STIFFNESS_GAIN * k_rot,
+            SLERP_STIFFNESS_GAIN * k_rot * 0.05,
+            SLERP_LIMIT_GAIN * t_imp,
+        )
         self.max_stretch = lift.break_stretch * cup.force_limit / cup.stiffness
         self._f_imp = f_imp
         self._pressed = False  # the drive along the approach is the soft press spring

@@ -197,6 +197,7 @@ def test_a_dataset_older_than_a_physics_setting_is_not_resumed_under_the_new_one
     del old["physics"]  # and before the depenetration cap: unbounded
     diff = settings_diff(old, new)
     assert any(d.startswith("physics.max_depenetration_velocity None -> 0.5") for d in diff)
+    assert any(d.startswith("physics.slerp_gains [1.0, 1.0] -> [4.0, 2.0]") for d in diff)
     del old["annotate"]["lift"]["press_stiffness"]  # and before the soft press: stiff
     diff = settings_diff(old, new)
     assert any(d.startswith("annotate.lift.press_stiffness None -> 250.0") for d in diff)

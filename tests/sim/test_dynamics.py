@@ -10,7 +10,7 @@ import trimesh
 from sim.grasp import frame_from_approach
 from sim.objects.library import ObjectSpec
 from sim.suction.cup import load_cup
-from sim.suction.dynamics import BROKE_FORCE, DynamicsTester, LiftConfig, lift_profile
+from sim.suction.dynamics import BROKE_BEND, BROKE_FORCE, DynamicsTester, LiftConfig, lift_profile
 from sim.world import build_object, new_scene
 
 
@@ -168,3 +168,57 @@ def test_pressed_bellows_give_way_and_still_hold_what_they_held():
     stiff, strain_stiff = _press_and_lift((40, 8), press_stiffness=None, per_step=True)
     assert soft < 4.0 and stiff > 12.0, (soft, stiff)
     assert strain_soft < 0.95 and strain_soft <= strain_stiff + 0.05, (strain_soft, strain_stiff)
+
+
+def _hold_bar(moment: float, along_axis: bool = False, steps: int = 480):
+    """A 10 cm bar of 1 kg m^-1 x its length held by a fixed cup at one end, the approach
+    horizontal along the bar (its weight bends the bellows: a swing) or across it
+    (``along_axis``: the bar sticks out sideways, its weight twists the cup about its
+    axis). The bar's mass gives its weight ``moment`` N m about the contact.
+    Returns (bend angle at the end in rad or None if the seal broke, reason)."""
+    from sim.suction.dynamics import SuctionJoint
+
+    scene = new_scene()
+    half = 0.05
+    mass = moment / (9.81 * half)
+    b = scene.create_actor_builder()
+    b.add_box_collision(
+        half_size=[half, 0.01, 0.01] if not along_axis else [0.01, half, 0.01],
+        density=mass / (8 * half * 1e-4),
+    )
+    b.set_physx_body_type("dynamic")
+    bar = b.build()
+    bar.set_pose(sapien.Pose([half, 0, 0.5] if not along_axis else [0, half, 0.5]))
+    ent = sapien.Entity()
+    body = sapien.physx.PhysxRigidDynamicComponent()
+    body.set_kinematic(True)
+    ent.add_component(body)
+    contact = sapien.Pose([0, 0, 0.5])  # the cup frame's x axis (the approach) along +x
+    ent.set_pose(contact)
+    scene.add_entity(ent)
+    joint = SuctionJoint(scene, ent, bar, contact, load_cup("bellows_15mm"), LiftConfig())
+    for _ in range(steps):
+        body.set_kinematic_target(contact)
+        scene.step()
+        reason = joint.check()
+        if reason != 0:
+            return None, reason
+    return joint._deformation()[1], 0
+
+
+@pytest.mark.parametrize("along_axis", [False, True])
+def test_the_bellows_bend_by_the_moment_and_give_way_past_the_torque_limit(along_axis):
+    """The cup's bend stiffness is torque_limit / bend_angle (0.6 N m over 0.131 rad): a
+    moment bends the held bar by the moment over it, and the seal holds up to the torque
+    limit and breaks past it. PhysX's slerp drive given the stiffness as such bent it 4x
+    further and gave way at 0.3 N m (``SLERP_STIFFNESS_GAIN``): this test failed then."""
+    cup = load_cup("bellows_15mm")
+    k = cup.torque_limit / cup.bend_angle
+    for moment in (0.05, 0.2, 0.4):
+        angle, reason = _hold_bar(moment, along_axis)
+        assert reason == 0, (moment, reason)
+        assert angle == pytest.approx(moment / k, rel=0.15), (moment, angle, moment / k)
+    angle, reason = _hold_bar(0.5, along_axis)  # 83 % of the limit: bent, held
+    assert reason == 0 and angle < cup.bend_angle
+    angle, reason = _hold_bar(0.75, along_axis)  # 125 %: the drive gives way
+    assert angle is None and reason == BROKE_BEND
