@@ -850,6 +850,8 @@ def attempt(
         robot, plan.segments, planner, cfg.lift_check, oracle, oid, cfg.slip_strain
     )
     timings["execute"] = time.perf_counter() - t
+    if oracle is not None and outcome.reason == "no seal":  # twin-only: what the lip met
+        truth["no_seal"] = oracle.seal_verdict()
     planned = JointTrajectory.concat(list(plan.segments.values()))
     moved = [e for e in outcome.executed if len(e)]
     executed_all = JointTrajectory.concat(moved) if moved else empty_trajectory(robot.joint_names)

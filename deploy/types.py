@@ -225,6 +225,12 @@ class TwinOracle(Protocol):
         ``contact`` to its centre of mass: the weight moment the seal will carry."""
         ...
 
+    def seal_verdict(self) -> str | None:
+        """Why the vacuum, since it was last switched on, sealed nothing: the seal model's
+        reason on the true meshes where the lip last came within 4 mm of an object, or
+        that it never did; None once it sealed."""
+        ...
+
     def geometry(self) -> SceneGeometry:
         """The exact meshes of the objects at their current poses."""
         ...

@@ -190,6 +190,8 @@ class TwinObject:
 
 
 SEAL_MODELS = ("simsuction", "reference")
+#: :meth:`SimFetch.seal_verdict` where the vacuum never had the lip within 4 mm of a surface
+NEVER_NEAR = "the lip never came within 4 mm of a surface"
 
 
 class SimFetch:
@@ -284,6 +286,7 @@ class SimFetch:
             )
         #: (object, tip and object pose) of the last no-seal verdict, not judged again
         self._last_judged: tuple[int, np.ndarray] | None = None
+        self._seal_why: str | None = None  # :meth:`seal_verdict`
         self.renderer = Renderer(self.sapien_scene, cfg.camera)
         self._frames = 0  #: head-camera frames taken (seeds each frame's sensor noise)
         #: SAPIEN per-scene entity id -> object id (rendered masks, vacuum contacts)
@@ -654,6 +657,8 @@ class SimFetch:
             self.joint.release()
             self.joint, self.held = None, None
         elif on:
+            if self.joint is None:
+                self._seal_why = NEVER_NEAR
             self._update_vacuum()
         self.vacuum_log.append(VacuumEvent(self.now(), self.vacuum_on, self.vacuum_sealed()))
 
@@ -701,10 +706,11 @@ class SimFetch:
         )
         if hit is None or hit.component is None:
             return
+        if hit.distance - back > 0.004:  # the lip is not on the surface yet
+            return
         oid = self._id_map.get(hit.component.entity.per_scene_id)
         if oid is None:
-            return
-        if hit.distance - back > 0.004:  # the lip is not on the surface yet
+            self._seal_why = f"the lip on {hit.component.entity.name or 'a fixture'}, no object"
             return
         here = np.concatenate([p, self.objects[oid].entity.pose.p, self.objects[oid].entity.pose.q])
         # the reference model costs ~25 ms a verdict: not judged again where nothing moved
@@ -724,8 +730,10 @@ class SimFetch:
         if not res.ok[0]:
             log.debug("no seal on object %d: %s", oid, why)
             self._last_judged = (oid, here)
+            self._seal_why = f"object {oid}: {why}"
         if res.ok[0]:
             self._last_judged = None
+            self._seal_why = None
             # the joint frame is the lip where it is now (pressed in or not): zero stretch
             self.joint = SuctionJoint(
                 self.sapien_scene,
@@ -794,6 +802,9 @@ class SimFetch:
 
     def mark_grasp(self, position: np.ndarray, approach: np.ndarray) -> None:
         self.video_marker = (np.asarray(position), np.asarray(approach))
+
+    def seal_verdict(self) -> str | None:
+        return self._seal_why
 
     def weight_at(self, oid: int, contact: np.ndarray) -> tuple[float, float] | None:
         o = self.objects.get(oid)

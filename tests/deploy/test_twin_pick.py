@@ -728,3 +728,25 @@ def test_a_woken_bin_does_not_fling_its_objects():
         assert len(tw.on_table()) == len(p0)
     finally:
         tw.close()
+
+
+def test_a_failed_seal_says_what_the_lip_met():
+    """The twin's verdict on a "no seal" attempt (``truth.no_seal`` in the record, for the
+    why table): the vacuum switched on in the air met nothing; a cup whose lip the twin
+    makes three times wider than the one the policy planned for reaches past the object's
+    top, and the record says its rays met something else (the table below)."""
+    from dataclasses import replace
+
+    from deploy.robot.twin import NEVER_NEAR, SimFetch, TwinConfig
+
+    robot = SimFetch(TwinConfig(seed=2, num_objects=3, level="1"))
+    robot.set_vacuum(True)
+    assert robot.seal_verdict() == NEVER_NEAR and not robot.vacuum_sealed()
+    robot.set_vacuum(False)
+    planned_cup = robot.cup
+    robot.cup = replace(planned_cup, radius=3 * planned_cup.radius)
+    res = pick_all(robot, planned_cup, PickConfig(max_attempts=1), oracle=robot)
+    (a,) = res.attempts
+    assert a.reason == "no seal", a.reason
+    why = a.details["truth"]["no_seal"]
+    assert why.startswith(f"object {a.object_id}: hit another object"), a.details
