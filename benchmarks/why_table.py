@@ -18,7 +18,8 @@ objects left, how many could be sealed as they lay on their exact mesh
 showed; for the failed attempts, the medians of the held object's true mass, its weight
 moment about the contact (mass x g x lever) and the lift's peak seal strain; and (runs since
 2026-12-24) how many attempts of each outcome were on spots down in the pile
-(:func:`deploy.pick.buried`).
+(:func:`deploy.pick.buried`), and what the lip met where no seal formed (the twin's seal
+model on the true meshes, ``truth.no_seal``).
 """
 
 from __future__ import annotations
@@ -50,6 +51,7 @@ def main() -> None:
         fails, left, sealable, seen = Counter(), Counter(), Counter(), Counter()
         physics: dict[str, list[tuple[float, float, float]]] = {}
         pile: dict[str, Counter] = {}  # attempts by outcome: spot buried or not
+        met = Counter()  # no-seal attempts by what the lip met (twin truth)
         times: dict[str, list[float]] = {}
         scenes = attempts = picked = objects = nudges = 0
         off_table = 0  # objects neither picked nor left on the table (twin, since nudges)
@@ -69,6 +71,8 @@ def main() -> None:
                     key = "ok" if a["success"] else a["reason"]
                     pile.setdefault(key, Counter())[a["pile"]["buried"]] += 1
                 truth, lift = a.get("truth") or {}, a.get("lift") or {}
+                if truth.get("no_seal"):
+                    met[re.sub(r" \(strain .*\)$", "", reason_class(truth["no_seal"]))] += 1
                 if truth:
                     key = "ok" if a["success"] else a["reason"]
                     peak = lift.get("peak_strain")
@@ -114,6 +118,10 @@ def main() -> None:
             for k, rows in sorted(physics.items(), key=lambda kv: -len(kv[1])):
                 m, mo, pk = (statistics.median(x) for x in zip(*rows, strict=True))
                 print(f"| {k} | {len(rows)} | {m:.2f} | {mo:.3f} | {pk:.2f} |")
+        if met:
+            print("\n| no seal: what the lip met (twin truth) | count |\n| --- | ---: |")
+            for k, v in met.most_common():
+                print(f"| {k} | {v} |")
         if pile:
             print(
                 "\n| attempts by spot (`deploy.pick.buried`) | down in the pile | on top |"
