@@ -140,6 +140,20 @@ def _move(robot, joint: str, delta: float, duration: float = 1.5) -> JointTrajec
     return JointTrajectory(list(robot.joint_names), t, q, v, a)
 
 
+def _at_rest(robot, tol: float = 1e-3, timeout: float = 5.0) -> np.ndarray:
+    """The joints once two readings 0.2 s apart agree within ``tol`` rad (the arm
+    settling after the previous test's motion, slower on a loaded machine)."""
+    q = robot.joint_positions()
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        time.sleep(0.2)
+        q2 = robot.joint_positions()
+        if np.abs(q2 - q).max() < tol:
+            return q2
+        q = q2
+    return q
+
+
 def _send_unchecked(robot, client, traj: JointTrajectory):
     """Send a goal without the adapter's own limit check, so the server's is exercised."""
     return robot._send(client, traj)
@@ -346,7 +360,7 @@ def test_execute_a_short_trajectory(robot):
 
 @pytest.mark.ros
 def test_invalid_trajectories_are_refused(robot):
-    before = robot.joint_positions()
+    before = _at_rest(robot)
     far = _move(robot, "elbow_flex_joint", 0.1)
     far.positions[:, robot.joint_names.index("elbow_flex_joint")] += 0.3  # not from here
     res = robot.execute(far)
