@@ -75,8 +75,10 @@ class PickConfig:
     #: lift is slipping: the object is set down where it was, not dropped from the height
     #: it reached (None: never; a robot without a strain reading never detects a slip).
     #: Lifts out of a bin strain the seal as the object is pulled free, then relax: of 13
-    #: lifts that held (twin, mix scenes 1000-1001, detection off), 7 peaked above 0.8 and
-    #: 3 above 0.95, so 0.8 set down more good lifts than it caught breaking ones
+    #: lifts that held (twin, mix scenes 1000-1001, detection off, the bend drive before
+    #: 2026-12-24), 7 peaked above 0.8 and 3 above 0.95, so 0.8 set down more good lifts
+    #: than it caught breaking ones. A seal loaded to its force or torque limit strains
+    #: 0.67 or 0.72 (``sim.suction.dynamics``): past that the capped drive gives way
     slip_strain: float | None = 0.95
     layer: LayerConfig = field(default_factory=lambda: LayerConfig(min_score=0.2))
     #: where no grasp of ``layer`` can be planned: more candidates, a tighter safety margin
