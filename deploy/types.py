@@ -226,9 +226,9 @@ class TwinOracle(Protocol):
         ...
 
     def seal_verdict(self) -> str | None:
-        """Why the vacuum, since it was last switched on, sealed nothing: the seal model's
-        reason on the true meshes where the lip last came within 4 mm of an object, or
-        that it never did; None once it sealed."""
+        """Why the vacuum, since it was last switched on, holds nothing: the seal model's
+        reason on the true meshes where the lip last came within 4 mm of an object, that
+        it never did, or that a seal formed and broke; None while a seal holds."""
         ...
 
     def geometry(self) -> SceneGeometry:

@@ -57,6 +57,7 @@ from sim.rebuild import place_objects
 from sim.suction import seal
 from sim.suction.cup import CupSpec, load_cup
 from sim.suction.dynamics import OK, SuctionJoint
+from sim.suction.dynamics import REASONS as BREAKS
 from sim.suction.geometry import SceneGeometry
 from sim.suction.reference import REASONS as REFERENCE_REASONS
 from sim.suction.reference import reference_seal
@@ -691,8 +692,10 @@ class SimFetch:
 
     def _update_vacuum(self) -> None:
         if self.joint is not None:
-            if self.joint.check() != OK:
+            broke = self.joint.check()
+            if broke != OK:
                 log.info("seal broke on object %s", self.held)
+                self._seal_why = f"object {self.held}: sealed, then the {BREAKS[broke]}"
                 self.joint, self.held = None, None
                 self.vacuum_log.append(VacuumEvent(self.now(), True, False))
             return

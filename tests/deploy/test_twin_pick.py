@@ -102,8 +102,16 @@ def test_seal_broken_mid_lift_is_detected_and_logged(tmp_path):
     ) as lg:
         # without slip detection: the seal breaks and the object falls back
         cfg = PickConfig(max_attempts=3, give_up_after=1, slip_strain=None)
-        res = pick_all(robot, robot.cup, cfg, on_attempt=lg.write, oracle=robot)
+        verdicts = []  # the twin's word on each attempt's seal, read as it is logged
+
+        def on_attempt(rec):
+            lg.write(rec)
+            verdicts.append((rec.reason, rec.object_id, robot.seal_verdict()))
+
+        res = pick_all(robot, robot.cup, cfg, on_attempt=on_attempt, oracle=robot)
     assert res.attempts and not any(a.success for a in res.attempts)
+    broke = [(o, v) for r, o, v in verdicts if r == "seal broke during the lift"]
+    assert broke and all(v.startswith(f"object {o}: sealed, then the seal broke") for o, v in broke)
     # give_up_after=1: an object that failed once is left, never tried again
     ids = [a.object_id for a in res.attempts]
     assert len(set(ids)) == len(ids) and set(res.given_up) == set(ids)
