@@ -50,9 +50,11 @@ def test_pick_all_over_ros2_matches_the_direct_twin(tmp_path, monkeypatch):
             monkeypatch.setenv(k, v)
         ws = tmp_path / "workspace.yaml"
         ws.write_text(yaml.safe_dump(node.info["workspace"]))
-        # a busy CPU renders a frame in seconds: patient observes (a real camera: 5 s)
+        # a busy CPU renders a frame in seconds: patient observes (a real camera: 5 s), and
+        # a node starved by other runs on the machine acknowledges goals late (one took
+        # over the default 10 s in a full suite beside two pick-all runs on 2 cores)
         cfg = tmp_path / "ros2.yaml"
-        cfg.write_text("observe_timeout_s: 60\n")
+        cfg.write_text("observe_timeout_s: 60\nserver_timeout_s: 60\n")
         ros, ros_log = _run(tmp_path, "ros", robot_kind="ros2", workspace=ws, ros_config=cfg)
     finally:
         node.stop()
