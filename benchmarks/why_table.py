@@ -73,7 +73,7 @@ def main() -> None:
                 truth, lift = a.get("truth") or {}, a.get("lift") or {}
                 if truth.get("no_seal"):
                     met[re.sub(r" \(strain .*\)$", "", reason_class(truth["no_seal"]))] += 1
-                if truth:
+                if "mass" in truth:  # not where no true object was under the grasp
                     key = "ok" if a["success"] else a["reason"]
                     peak = lift.get("peak_strain")
                     physics.setdefault(key, []).append(
