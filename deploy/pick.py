@@ -665,6 +665,7 @@ def take_look(
         segmenter.segment(obs.rgb, seen.workspace, obs.K, prompt), obs.depth.shape
     )
     pts, valid = backproject(seen.workspace, obs.K, obs.cam_to_world)
+    labels = off_support(labels, pts, valid, robot.workspace)
     labels = relabel(labels, fusion.add(instance_points(labels, pts, valid, views.match_stride)))
     timings["segment"] = timings.get("segment", 0.0) + time.perf_counter() - t
     try:  # the policy sees the segmenter's instances, never the renderer's masks
@@ -1061,8 +1062,35 @@ class Ranked:
     no_grasp: dict[int, str] = field(default_factory=dict)
 
 
-#: an instance with this share of its points on the bin's walls is the bin
-BIN_WALL_SHARE = 0.6
+#: an instance with this share of its points on the support (the bin's walls, the floor) is
+#: the support
+SUPPORT_SHARE = 0.6
+
+
+def off_support(
+    labels: np.ndarray, pts: np.ndarray, valid: np.ndarray, workspace: Workspace
+) -> np.ndarray:
+    """The segmenter's ``labels`` (H, W) with what lies on the support cleared: a pixel
+    whose point (``pts`` (H*W, 3) in the table frame, ``valid`` (H*W,)) is within the
+    support band of the floor (:meth:`Workspace.on_floor`) is nobody's, and an instance with
+    ``SUPPORT_SHARE`` of its points on the floor or the bin's walls
+    (:meth:`Workspace.on_bin_walls`) is no instance. The segmenter removes large planes but
+    leaves the small fragments of a full bin's floor between the objects, and the walls'
+    rims; merged into an instance, a floor fragment drew grasps: of the 27 "no seal"
+    attempts of the mix bins (twin, 8 scenes, code 545871f), 9 put the lip on the bare
+    floor. A pixel without a valid point goes with its instance."""
+    lab = np.array(labels, np.int32).reshape(-1)
+    idx = np.nonzero(np.asarray(valid, bool) & (lab > 0))[0]
+    if not len(idx):
+        return lab.reshape(np.shape(labels))
+    p = np.asarray(pts, float)[idx]
+    floor = workspace.on_floor(p)
+    ids = lab[idx]
+    on = np.bincount(ids, weights=floor | workspace.on_bin_walls(p))
+    share = on / np.maximum(np.bincount(ids), 1)
+    lab[idx[floor]] = 0
+    lab[np.isin(lab, np.nonzero(share >= SUPPORT_SHARE)[0])] = 0
+    return lab.reshape(np.shape(labels))
 
 
 @dataclass
@@ -1078,22 +1106,15 @@ class Fused:
     held: dict[int, np.ndarray]  #: per target, its points (carried volume, weight)
 
 
-def fuse_looks(
-    looks: list[Look], memory: LoopMemory, cfg: PickConfig, workspace: Workspace | None = None
-) -> Fused:
-    """The targets and the shared geometry of ``looks`` (the loop's and replay's). With a
-    ``workspace`` that has a bin, an instance mostly on the bin's walls
-    (:meth:`Workspace.on_bin_walls`: fragments of a wall or its rim the segmenter left) is
-    no target: in level-2 bins they took failed attempts ("no seal") and nudges."""
+def fuse_looks(looks: list[Look], memory: LoopMemory, cfg: PickConfig) -> Fused:
+    """The targets and the shared geometry of ``looks`` (the loop's and replay's); their
+    labels are already clear of the support (:func:`off_support`)."""
     points = np.concatenate([lk.pobs.points for lk in looks])
     inst = np.concatenate([lk.inst for lk in looks])
     rgbs = [lk.pobs.rgb for lk in looks]
     rgb = None if any(c is None for c in rgbs) else np.concatenate(rgbs)
     ids, counts = np.unique(inst[inst > 0], return_counts=True)
     visible = {int(i) for i, n in zip(ids, counts, strict=True) if n >= cfg.min_points}
-    if workspace is not None and workspace.bin and visible:
-        wall = workspace.on_bin_walls(points)
-        visible = {i for i in visible if wall[inst == i].mean() < BIN_WALL_SHARE}
     # failures, mapped onto this attempt's instances by where they happened
     failures = memory.failures_in(points, inst)
     n_fail: dict[int, int] = {}
@@ -1168,7 +1189,7 @@ def rank_and_plan(robot, cup, cfg, policy, planner, looks: list[Look], memory, t
     fallback layer where nothing plans."""
     from sim.grasp import Grasps
 
-    fused = fuse_looks(looks, memory, cfg, robot.workspace)
+    fused = fuse_looks(looks, memory, cfg)
     empty = Grasps.concat([])
     out = Ranked(
         fused.want or None,

@@ -25,3 +25,7 @@ aside: [0.386, -0.837, -0.182, -2.13, 1.785, -1.904, -2.061, 2.355]
 # thickness] in the table frame; [] for objects on the table. Its walls are never targets
 # and nudges push inside it. The twin's bins: [0, 0, 0.40, 0.40, 0.12, 0.01]
 bin: []
+# m above the table top or the bin's floor (as thick as its walls) that is still that
+# surface, whatever the segmenter says: the depth noise plus the calibration's error there
+# (the twin's calibrated Carmine: within 0.7 mm; a dish's inside bottom lies 6 mm up)
+support_band: 0.004

@@ -88,8 +88,17 @@ def replay_log(path, execute: bool = False, top: int = 5) -> dict:
         run = logged_run(meta, path)
         cal = run.camera_calibration
         twin = SimFetch(run.twin, cup, None if cal is None else calibration_from_data(cal, path))
-    from deploy.pick import Look, LoopMemory, fuse_looks, rank_views, to_policy_observation
+    from deploy.pick import (
+        Look,
+        LoopMemory,
+        fuse_looks,
+        off_support,
+        perceive,
+        rank_views,
+        to_policy_observation,
+    )
     from policy.surface import instance_ids
+    from sim.cloud import backproject
 
     pick_cfg = logged_run(meta, path).pick
     depth_model = meta.get("sensing", {}).get("depth_model", "ideal")
@@ -110,10 +119,14 @@ def replay_log(path, execute: bool = False, top: int = 5) -> dict:
             ]:
                 # the policy estimates the surface with the logged camera's noise figures
                 obs.depth_model = depth_model
+                if ws is not None:  # as the loop cleared them (logs before: not yet)
+                    seen = perceive(obs, planner, crop)
+                    pts, valid = backproject(seen.workspace, obs.K, obs.cam_to_world)
+                    labels = off_support(labels, pts, valid, ws)
                 pobs = to_policy_observation(obs, labels, crop, planner)
                 looks.append(Look(obs, None, labels, pobs, instance_ids(pobs)))
             layer = pick_cfg.fallback_layer if rec.timings.get("layer") == 1 else pick_cfg.layer
-            fused = fuse_looks(looks, memory, pick_cfg, ws)
+            fused = fuse_looks(looks, memory, pick_cfg)
             grasps, _, _, _ = rank_views(looks, fused, policy, cup, pick_cfg, layer)
             row["views"] = len(looks)
             row["same_ranking"] = same_top(

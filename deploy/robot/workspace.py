@@ -47,8 +47,14 @@ class Workspace:
     aside: tuple[float, ...] = ()
     #: a bin the objects lie in, as centre x, y, inner size x, y, wall height and wall
     #: thickness (m, table frame, on the table top); () for none. Its walls are not targets
-    #: and a nudge pushes within it (deploy.pick, deploy.nudge)
+    #: and a nudge pushes within it (deploy.pick, deploy.nudge). Its floor is taken to be
+    #: as thick as its walls
     bin: tuple[float, ...] = ()
+    #: m above the table top, or the bin's floor, that is still that surface: the depth
+    #: noise plus the calibration's error there. In the twin (calibrated Carmine, mix bins)
+    #: the floor's observed points lie within 0.7 mm of their median (5-95 %), and a dish's
+    #: inside bottom lies 6 mm above the floor
+    support_band: float = 0.004
 
     def __post_init__(self):
         if self.bin and len(self.bin) != 6:
@@ -58,6 +64,11 @@ class Workspace:
             )
         if self.bin and not all(v > 0 for v in self.bin[2:]):
             raise WorkspaceError(f"bin {list(self.bin)}: its sizes must be > 0")
+        if not self.support_band > 0:
+            raise WorkspaceError(
+                f"support_band {self.support_band}: the m above the table or the bin's floor "
+                "that is still that surface, > 0 (a few mm: the depth noise and calibration)"
+            )
         if self.aside and self.home and len(self.aside) != len(self.home):
             raise WorkspaceError(
                 f"aside {list(self.aside)}: one value per joint of home ({len(self.home)}), "
@@ -86,6 +97,20 @@ class Workspace:
             (dy > iy / 2 - margin) & (dy < iy / 2 + wall + margin) & (dx < ix / 2 + wall + margin)
         )
         return (in_x | in_y) & (p[:, 2] < h + margin)
+
+    def on_floor(self, points: np.ndarray) -> np.ndarray:
+        """(N,) bool: points within ``support_band`` of the surface objects lie on: the
+        bin's floor inside its walls, and the table top (around the bin, if any)."""
+        p = np.asarray(points, float).reshape(-1, 3)
+        h = self.table_half
+        out = (np.abs(p[:, 0]) < h) & (np.abs(p[:, 1]) < h) & (p[:, 2] < self.support_band)
+        if self.bin:
+            cx, cy, ix, iy, _, wall = self.bin
+            dx, dy = np.abs(p[:, 0] - cx), np.abs(p[:, 1] - cy)
+            inside = (dx < ix / 2) & (dy < iy / 2)
+            under = (dx < ix / 2 + wall) & (dy < iy / 2 + wall)  # the bin and its walls
+            out = (out & ~under) | (inside & (p[:, 2] < wall + self.support_band))
+        return out
 
     @property
     def base_pose(self) -> np.ndarray:
@@ -118,7 +143,7 @@ class Workspace:
         values: dict[str, Any] = {}
         for key, value in data.items():
             try:
-                if key in ("table_half", "height"):
+                if key in ("table_half", "height", "support_band"):
                     values[key] = float(value)
                     if not values[key] > 0:
                         raise ValueError
@@ -127,7 +152,8 @@ class Workspace:
                     if key in sizes and len(values[key]) != sizes[key]:
                         raise ValueError
             except (TypeError, ValueError):
-                want = "a number > 0" if key in ("table_half", "height") else "a list of numbers"
+                one = key in ("table_half", "height", "support_band")
+                want = "a number > 0" if one else "a list of numbers"
                 n = f" of {sizes[key]}" if key in sizes else ""
                 raise WorkspaceError(f"{source}: {key} must be {want}{n}, got {value!r}") from None
         ws = cls(**values)

@@ -137,24 +137,49 @@ def test_a_plate_on_edge_is_toppled_then_picked_and_the_nudge_is_logged_apart(tm
     assert (rep["attempts"], rep["nudges"]) == (1, 1)
 
 
-def test_instances_on_the_bin_walls_are_no_targets():
-    """Fragments of a bin's wall the segmenter leaves are not objects: in level-2 bins they
-    took failed attempts and nudges. An object leaning on the wall stays a target."""
-    from types import SimpleNamespace
-
-    from deploy.pick import Look, LoopMemory, PickConfig, fuse_looks
+def test_the_support_is_nobodys_instance():
+    """Fragments of a bin's wall or floor the segmenter leaves are not objects: in the bins
+    wall fragments took failed attempts and nudges, and floor fragments merged into an
+    object drew grasps onto the bare floor ("no seal"). An object leaning on the wall, one
+    with a floor fragment merged into it, and a dish's inside bottom 6 mm above the floor
+    stay targets; pixels without depth go with their instance."""
+    from deploy.pick import off_support
     from deploy.robot.workspace import Workspace, WorkspaceError
 
+    rng = np.random.default_rng(0)
     ws = Workspace(bin=(0.0, 0.0, 0.40, 0.40, 0.12, 0.01))
-    wall = _slab(-0.205, -0.201, 0.05, 0.15, 0.0, 0.11, step=0.003)  # the near wall's face
-    box = _slab(-0.19, -0.13, 0.05, 0.11, 0.0, 0.05)  # a box against that wall
-    free = _slab(0.0, 0.05, 0.0, 0.05, 0.0, 0.04)
-    pts = np.concatenate([wall, box, free])
-    inst = np.r_[np.full(len(wall), 1), np.full(len(box), 2), np.full(len(free), 3)]
-    look = Look(None, None, None, SimpleNamespace(points=pts, rgb=None), inst)
-    cfg = PickConfig(min_points=10)
-    assert fuse_looks([look], LoopMemory(), cfg, ws).want == {2, 3}
-    assert fuse_looks([look], LoopMemory(), cfg, Workspace()).want == {1, 2, 3}  # no bin
+    floor = 0.01  # the bin's floor top: as thick as its walls
+    wall = _slab(-0.205, -0.201, 0.05, 0.15, floor, 0.11, step=0.003)  # the near wall's face
+    box = _slab(-0.19, -0.13, 0.05, 0.11, floor, 0.05)  # a box against that wall
+    free = _slab(0.0, 0.05, 0.0, 0.05, floor, 0.04)
+    patch = _slab(0.06, 0.12, -0.1, -0.06, floor, floor)  # a bare patch of floor
+    patch[:, 2] += rng.normal(0.0, 0.0005, len(patch))  # the twin's floor noise
+    merged = _slab(0.13, 0.17, -0.1, -0.06, floor, 0.05)  # a box the patch merged into
+    dish = _slab(-0.1, -0.05, -0.1, -0.05, floor + 0.006, floor + 0.006)
+    parts = [wall, box, free, patch, merged, patch, dish]
+    pts = np.concatenate(parts)
+    ids = np.concatenate(
+        [np.full(len(q), i) for q, i in zip(parts, [1, 2, 3, 4, 5, 5, 6], strict=True)]
+    )
+    valid = np.ones(len(pts), bool)
+    nw = len(wall)
+    valid[:5] = valid[nw : nw + 5] = False  # five pixels of the wall and the box: no depth
+    labels = off_support(ids[None], pts, valid, ws)[0]
+    kept = set(np.unique(labels[valid])) - {0}
+    assert kept == {2, 3, 5, 6}
+    assert (labels[:5] == 0).all() and (labels[nw : nw + 5] == 2).all()  # as their instance
+    n = len(wall) + len(box) + len(free) + len(patch)
+    merged_labels = labels[n : n + len(merged) + len(patch)]
+    assert (merged_labels[: len(merged)] == 5).mean() > 0.8  # the box's own points
+    assert (merged_labels[len(merged) :] == 0).all()  # the floor merged into it
+    # a bare patch of the table is the table; the same points 1 cm up are an object
+    table = Workspace()
+    on_table = patch - [0, 0, floor]
+    seen = np.ones(len(patch), bool)
+    assert (off_support(np.full((1, len(patch)), 7), on_table, seen, table) == 0).all()
+    assert (off_support(np.full((1, len(patch)), 7), patch, seen, table) == 7).all()
+    with pytest.raises(WorkspaceError, match="support_band"):
+        Workspace(support_band=0.0)
     assert np.allclose(ws.inside[:, :2], [[-0.2, -0.2], [0.2, 0.2]])
     with pytest.raises(WorkspaceError, match="bin"):
         Workspace(bin=(0.0, 0.0, 0.4))
