@@ -14,7 +14,13 @@ Which way: of :attr:`NudgeConfig.directions` directions along the table, those w
 column down to the push height is free of other points (the cup's radius plus
 :attr:`NudgeConfig.clear`), the fewest points in the corridor ahead first (the object has
 somewhere to go), then across the object where it is narrowest (a plate on edge topples,
-a rod rolls), the push's whole stroke inside the workspace. The planner
+a rod rolls), the push's whole stroke inside the workspace. An object that is out of the
+arm's reach where it lies (its plans failed on reach, :func:`out_of_reach`) is pushed
+toward the workspace's centre instead: only directions within
+:attr:`NudgeConfig.reach_cone_deg` of it, the fewest points ahead and then the most
+direct first, :attr:`NudgeConfig.reach_beyond` past its centre, and again after an
+earlier push while it is still out of reach and away from the centre (in the twin's
+level 1, cones lying near the robot were left after one push moved them 3 cm). The planner
 (:meth:`deploy.planning.planner.Planner.plan_push`) checks the arm against the scene.
 
 A nudge is not a pick attempt: it is logged (an :class:`deploy.types.AttemptRecord` whose
@@ -62,6 +68,12 @@ class NudgeConfig:
     ahead_step: int = 25  #: points ahead that make one direction worse than another
     repeat_radius: float = 0.03  #: m: an object this near an earlier nudge's was pushed already
     rise: float = 0.10  #: m above the push's ends where the descent starts and the rise ends
+    #: m the tip travels past the centre of an object pushed back into reach (at most to
+    #: the workspace's centre, at least ``beyond``)
+    reach_beyond: float = 0.10
+    #: degrees: the directions an object out of reach is pushed in, around the one to the
+    #: workspace's centre
+    reach_cone_deg: float = 60.0
 
     def __post_init__(self):
         if self.in_a_row < 0:
@@ -72,6 +84,27 @@ class NudgeConfig:
             )
         if self.directions < 1 or self.tries < 1:
             raise ConfigError("nudge directions and tries must be 1 or more")
+        if not 0.0 < self.reach_cone_deg <= 180.0 or self.reach_beyond < self.beyond:
+            raise ConfigError(
+                f"reach_cone_deg {self.reach_cone_deg} must be in (0, 180] and reach_beyond "
+                f"{self.reach_beyond} m at least beyond ({self.beyond} m)"
+            )
+
+
+#: plan failures (:class:`deploy.planning.planner.PlanFailure` reasons) that say where an
+#: object lies is out of the arm's reach, not that the pile is in the way
+REACH_FAILURES = (
+    "pre-grasp unreachable",
+    "straight approach unreachable",
+    "retreat along the approach unreachable",
+    "straight lift unreachable",
+    "would hit the robot's",  # the arm folded against its own body: too near the robot
+)
+
+
+def out_of_reach(reason: str) -> bool:
+    """Whether a plan failure's ``reason`` says the object lies out of the arm's reach."""
+    return any(r in reason for r in REACH_FAILURES)
 
 
 @dataclass
@@ -105,10 +138,11 @@ def pushes(
     cup_radius: float,
     crop: np.ndarray,
     cfg: NudgeConfig = NudgeConfig(),
+    toward: np.ndarray | None = None,
 ) -> list[Push]:
     """The pushes of ``target`` (an instance id of ``inst``) worth planning, best first
     (see the module doc); [] when every direction's column down is blocked or its stroke
-    leaves the workspace."""
+    leaves the workspace. ``toward`` (x, y): push an object out of reach toward it."""
     pts = np.asarray(points, float)
     own = pts[inst == target]
     if len(own) == 0:
@@ -120,14 +154,21 @@ def pushes(
     c = own[:, :2].mean(axis=0)
     rel = own[:, :2] - c
     oth = others[others[:, 2] > z - 0.005]  # what the cup's side can meet at that height
-    out = []
+    beyond, goal = cfg.beyond, None
+    if toward is not None:
+        goal = np.asarray(toward, float)[:2] - c
+        beyond = float(np.clip(np.linalg.norm(goal), cfg.beyond, cfg.reach_beyond))
+        goal = goal / max(float(np.linalg.norm(goal)), 1e-9)
+    out, aim = [], []
     for k in range(cfg.directions):
         ang = 2.0 * np.pi * k / cfg.directions
         d = np.array([np.cos(ang), np.sin(ang)])
+        if goal is not None and d @ goal < np.cos(np.radians(cfg.reach_cone_deg)) - 1e-9:
+            continue
         back = float(np.max(-(rel @ d)))  # the object's extent behind its centre
         front = float(np.max(rel @ d))
         s_xy = c - (back + cup_radius + cfg.behind) * d
-        e_xy = c + cfg.beyond * d
+        e_xy = c + beyond * d
         r = cup_radius
         ends = np.array([s_xy, e_xy])
         if np.any(ends - r < crop[0, :2]) or np.any(ends + r > crop[1, :2]):
@@ -140,7 +181,7 @@ def pushes(
             along = v @ d
             lateral = np.abs(v[:, 0] * d[1] - v[:, 1] * d[0])
             ahead = int(
-                np.sum((along > front) & (along < front + cfg.beyond + 0.05) & (lateral < r + 0.02))
+                np.sum((along > front) & (along < front + beyond + 0.05) & (lateral < r + 0.02))
             )
         else:
             ahead = 0
@@ -155,12 +196,20 @@ def pushes(
                 np.array([c[0], c[1], lo_z]),
             )
         )
+        aim.append(0.0 if goal is None else -float(d @ goal))
     # the fewest points ahead first (counted in steps of ``ahead_step``: a few points of
-    # depth noise decide nothing), then across the object where it is narrowest, which
-    # topples a plate on edge or rolls a rod rather than sliding it along its length;
-    # ties keep the direction order
-    out.sort(key=lambda p: (p.ahead // cfg.ahead_step, p.width))
-    return out[: cfg.tries]
+    # depth noise decide nothing), then, for an object out of reach, the most direct way
+    # to the centre, else across the object where it is narrowest, which topples a plate
+    # on edge or rolls a rod rather than sliding it along its length; ties keep the
+    # direction order
+    order = sorted(
+        range(len(out)),
+        key=lambda i: (
+            out[i].ahead // cfg.ahead_step,
+            aim[i] if goal is not None else out[i].width,
+        ),
+    )
+    return [out[i] for i in order][: cfg.tries]
 
 
 def nudge_targets(
@@ -169,17 +218,27 @@ def nudge_targets(
     candidates,
     done: list[np.ndarray],
     cfg: NudgeConfig = NudgeConfig(),
+    reach: set[int] = frozenset(),
+    centre: np.ndarray | None = None,
 ) -> list[int]:
     """``candidates`` (instance ids) in the order to nudge them: highest observed top
     first, leaving out those whose centre lies within ``repeat_radius`` (along the table)
-    of an earlier nudge's object centre or push end (``done``)."""
+    of an earlier nudge's object centre or push end (``done``), unless it is out of reach
+    (in ``reach``) and further than ``repeat_radius`` from the workspace's ``centre``."""
     tops = []
     for t in sorted(set(int(i) for i in candidates)):
         own = points[inst == t]
         if len(own) == 0:
             continue
         c = own[:, :2].mean(axis=0)
-        if any(np.linalg.norm(c - np.asarray(p)[:2]) < cfg.repeat_radius for p in done):
+        again = (
+            t in reach
+            and centre is not None
+            and np.linalg.norm(c - np.asarray(centre)[:2]) > cfg.repeat_radius
+        )
+        if not again and any(
+            np.linalg.norm(c - np.asarray(p)[:2]) < cfg.repeat_radius for p in done
+        ):
             continue
         tops.append((-float(own[:, 2].max()), t))
     return [t for _, t in sorted(tops)]

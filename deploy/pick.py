@@ -24,7 +24,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from deploy.nudge import NUDGE, NudgeConfig, is_nudge, nudge_targets, pushes
+from deploy.nudge import NUDGE, NudgeConfig, is_nudge, nudge_targets, out_of_reach, pushes
 from deploy.planning.planner import CollisionScene, PickPlan, PlanConfig, Planner, make_planner
 from deploy.robot.workspace import Workspace
 from deploy.types import (
@@ -916,13 +916,16 @@ def nudge(
         return stuck
     t = time.perf_counter()
     candidates = set(found.no_grasp) | set(found.unplannable)
-    order = nudge_targets(found.points, found.inst, candidates, memory.nudged, ncfg)
+    area = robot.workspace.inside  # within the bin, where there is one
+    centre = area.mean(axis=0)[:2]  # where objects out of reach are pushed
+    reach = {t for t, why in found.unplannable.items() if out_of_reach(why)}
+    order = nudge_targets(found.points, found.inst, candidates, memory.nudged, ncfg, reach, centre)
     scene = CollisionScene(found.points, found.inst)
     q_now, home = robot.joint_positions(), np.array(robot.workspace.home)
     plan, push, why = None, None, []
     for target in order:
-        area = robot.workspace.inside  # within the bin, where there is one
-        for p in pushes(found.points, found.inst, target, cup.radius, area, ncfg):
+        toward = centre if target in reach else None
+        for p in pushes(found.points, found.inst, target, cup.radius, area, ncfg, toward):
             res = planner.plan_push(q_now, home, p.start, p.end, scene, target, ncfg.rise)
             if isinstance(res, PickPlan):
                 plan, push = res, p
@@ -949,7 +952,8 @@ def nudge(
     for name, seg in plan.segments.items():
         timings[f"seg_{name}"] = seg.duration
     moved = [e for e in executed if len(e)]
-    details = dict(stuck.details, action=NUDGE, push=push.describe(), stuck=stuck.reason)
+    pushed = dict(push.describe(), out_of_reach=push.target in reach)
+    details = dict(stuck.details, action=NUDGE, push=pushed, stuck=stuck.reason)
     details.pop("nudge", None)
     rec = AttemptRecord(
         chosen=-1,

@@ -68,11 +68,57 @@ def test_the_highest_object_is_nudged_first_and_never_twice():
     assert nudge_targets(pts, inst, {3, 7}, [np.r_[centre_high, 0.0]]) == [3]
 
 
+def test_an_object_out_of_reach_is_pushed_toward_the_centre_and_again():
+    """A box the arm cannot take where it lies (near the robot) is pushed toward the
+    workspace's centre: only directions within the reach cone of it, the most direct
+    first, the stroke reach_beyond past its centre; and it may be pushed again while it
+    is still out of reach and away from the centre."""
+    cfg = NudgeConfig(tries=8)
+    box = _slab(-0.23, -0.17, 0.08, 0.12, 0.0, 0.05)  # near the robot, left of centre
+    ids = np.ones(len(box), int)
+    c = box[:, :2].mean(axis=0)
+    to_centre = -c / np.linalg.norm(c)
+    out = pushes(box, ids, 1, 0.015, CROP, cfg, toward=np.zeros(2))
+    assert out
+    cosines = [float(p.direction @ to_centre) for p in out]
+    assert min(cosines) >= np.cos(np.radians(cfg.reach_cone_deg)) - 1e-9
+    assert cosines[0] == pytest.approx(max(cosines))  # the most direct way first
+    assert (out[0].end[:2] - c) @ out[0].direction == pytest.approx(cfg.reach_beyond)
+    # without a reason to go to the centre: any way, the narrow side first, 5 cm past
+    free = pushes(box, ids, 1, 0.015, CROP, cfg)
+    assert min(float(p.direction @ to_centre) for p in free) < 0.0
+    assert (free[0].end[:2] - c) @ free[0].direction == pytest.approx(cfg.beyond)
+    # near the centre the stroke stops there (but goes at least ``beyond``)
+    near = box - [c[0] - 0.07, c[1], 0.0]  # its centre 7 cm from the table's
+    p0 = pushes(near, ids, 1, 0.015, CROP, cfg, toward=np.zeros(2))[0]
+    assert np.linalg.norm(p0.end[:2]) < 0.02
+    # pushed once already: again only while out of reach and away from the centre
+    done = [np.r_[c, 0.0]]
+    assert nudge_targets(box, ids, {1}, done) == []
+    assert nudge_targets(box, ids, {1}, done, reach={1}, centre=np.zeros(2)) == [1]
+    at_centre = box - [c[0], c[1], 0.0]
+    assert nudge_targets(at_centre, ids, {1}, [np.zeros(3)], reach={1}, centre=np.zeros(2)) == []
+
+
+def test_plan_failures_of_reach_are_told_from_those_of_the_pile():
+    from deploy.nudge import out_of_reach
+
+    assert out_of_reach("pre-grasp unreachable (no IK solution)")
+    assert out_of_reach("straight lift unreachable")
+    assert out_of_reach(
+        "transit: forearm_roll_link would hit the robot's torso_lift_link (self-collision)"
+    )
+    assert not out_of_reach("transit: wrist_roll_link would hit the scene")
+    assert not out_of_reach("transit: gripper_link would hit the table")
+
+
 def test_bad_nudge_settings_are_refused():
     with pytest.raises(ConfigError, match="--nudges"):
         NudgeConfig(in_a_row=-1)
     with pytest.raises(ConfigError, match="height"):
         NudgeConfig(height=0.0)
+    with pytest.raises(ConfigError, match="reach_beyond"):
+        NudgeConfig(reach_beyond=0.01)
 
 
 def test_a_push_is_planned_straight_along_the_table(twin):
