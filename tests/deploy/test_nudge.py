@@ -183,6 +183,36 @@ def test_a_plate_on_edge_is_toppled_then_picked_and_the_nudge_is_logged_apart(tm
     assert (rep["attempts"], rep["nudges"]) == (1, 1)
 
 
+def test_a_cone_out_of_the_arms_reach_is_pushed_toward_the_centre_then_picked():
+    """The cone of the twin's level-1 scene 1001, lying 0.49 m from the robot's base where
+    its grasps' straight lifts are out of reach, alone on the table: the loop pushes it
+    toward the workspace's centre, 10 cm past its own (a push for the pile went 5 cm, and
+    that left it out of reach in the scene), then picks it."""
+    from deploy.pick import PickConfig, pick_all
+    from deploy.robot.twin import CalibrationError, SimFetch, TwinConfig
+    from sim.transforms import pose_to_matrix
+
+    tw = SimFetch(TwinConfig(num_objects=0, depth_model="ideal", calibration=CalibrationError()))
+    try:
+        cone = trimesh.creation.cone(radius=0.0379, height=0.0832, sections=48)
+        cone.apply_translation(-cone.bounds.mean(axis=0))
+        q = np.array([0.4729, -0.376, 0.7501, -0.2689])  # as it lay in that scene
+        cone.apply_transform(
+            pose_to_matrix(q / np.linalg.norm(q), np.array([-0.0894, 0.1041, 0.0175]))
+        )
+        (cid,) = tw.add_parts([("cone", cone, True)])
+        res = pick_all(tw, tw.cup, PickConfig(max_attempts=2), oracle=tw)
+        assert res.nudges, res.stopped
+        push = res.nudges[0].details["push"]
+        assert push["out_of_reach"] and "unreachable" in res.nudges[0].details["stuck"]
+        d, c = np.array(push["direction"]), np.array(push["centre"][:2])
+        assert d @ (-c / np.linalg.norm(c)) > np.cos(np.radians(NudgeConfig().reach_cone_deg))
+        assert (np.array(push["end"][:2]) - c) @ d == pytest.approx(NudgeConfig().reach_beyond)
+        assert res.cleared and res.attempts[-1].success and res.attempts[-1].object_id == cid
+    finally:
+        tw.close()
+
+
 def test_the_support_is_nobodys_instance():
     """Fragments of a bin's wall or floor the segmenter leaves are not objects: in the bins
     wall fragments took failed attempts and nudges, and floor fragments merged into an
