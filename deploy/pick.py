@@ -1308,6 +1308,11 @@ def execute_pick(
     if not robot.vacuum_sealed():
         robot.wait(0.3)  # let the vacuum build up on the surface
     sealed = robot.vacuum_sealed()
+    if not sealed:
+        # off before the cup backs out: a seal forming on the way up (the twin's lip met
+        # the surface late on 3 of level 1's red cones, code 4ae9bdf) lifted the object
+        # unwatched and dropped it from the lift's top when the vacuum went off there
+        robot.set_vacuum(False)
     start_z = None if oracle is None else oracle.object_z(object_id)
     lift = run("lift", watch if sealed else None)
     if sealed and not lift.completed and lift.reason.startswith("stopped by the monitor"):

@@ -740,7 +740,8 @@ def test_a_woken_bin_does_not_fling_its_objects():
 
 def test_a_failed_seal_says_what_the_lip_met():
     """The twin's verdict on a "no seal" attempt (``truth.no_seal`` in the record, for the
-    why table): the vacuum switched on in the air met nothing; a cup whose lip the twin
+    why table), and the vacuum off before the lift: the vacuum switched on in the air met
+    nothing; a cup whose lip the twin
     makes three times wider than the one the policy planned for reaches past the object's
     top, and the record says its rays met something else (the table below)."""
     from dataclasses import replace
@@ -753,8 +754,19 @@ def test_a_failed_seal_says_what_the_lip_met():
     robot.set_vacuum(False)
     planned_cup = robot.cup
     robot.cup = replace(planned_cup, radius=3 * planned_cup.radius)
+    vacuum_at_start = []  # whether the vacuum was on as each motion began
+    execute = robot.execute
+
+    def watched(traj, until=None):
+        vacuum_at_start.append(robot.vacuum_on)
+        return execute(traj, until)
+
+    robot.execute = watched
     res = pick_all(robot, planned_cup, PickConfig(max_attempts=1), oracle=robot)
     (a,) = res.attempts
     assert a.reason == "no seal", a.reason
     why = a.details["truth"]["no_seal"]
     assert why.startswith(f"object {a.object_id}: hit another object"), a.details
+    # on for the approach only: no seal, and the vacuum is off before the cup backs out
+    # (a seal forming on the way up would lift the object unwatched)
+    assert vacuum_at_start[:2] == [False, True] and not any(vacuum_at_start[2:])
