@@ -873,7 +873,7 @@ def attempt(
         timings=timings,
         details=dict(
             base.pop("details", {}),
-            lift=dict(peak_strain=outcome.peak_strain),
+            lift=dict(peak_strain=outcome.peak_strain, late_seal=outcome.late_seal),
             # whether the spot was down in the pile (:func:`buried`), for the why table
             pile=dict(
                 buried=bool(
@@ -1260,6 +1260,8 @@ class PickOutcome:
     #: the highest seal strain read during the lift (None: not sealed, or a robot without
     #: a strain reading); logged in the attempt's details["lift"]
     peak_strain: float | None = None
+    #: the seal formed only as the cup backed out, after the dwell (details["lift"])
+    late_seal: bool = False
 
 
 def execute_pick(
@@ -1308,13 +1310,14 @@ def execute_pick(
     if not robot.vacuum_sealed():
         robot.wait(0.3)  # let the vacuum build up on the surface
     sealed = robot.vacuum_sealed()
-    if not sealed:
-        # off before the cup backs out: a seal forming on the way up (the twin's lip met
-        # the surface late on 3 of level 1's red cones, code 4ae9bdf) lifted the object
-        # unwatched and dropped it from the lift's top when the vacuum went off there
-        robot.set_vacuum(False)
     start_z = None if oracle is None else oracle.object_z(object_id)
-    lift = run("lift", watch if sealed else None)
+    # the vacuum stays on as the cup backs out, the lift watched either way: a seal may
+    # still form as the pressed bellows relax (4 of level 1's 7 failed attempts at code
+    # 4ae9bdf, cones: not sealed after the dwell, sealed on the way up; the lift then ran
+    # unwatched and the object was dropped from its top as "no seal")
+    lift = run("lift", watch)
+    late = not sealed and (peak[0] is not None or robot.vacuum_sealed())
+    sealed = sealed or late  # a seal held at some point
     if sealed and not lift.completed and lift.reason.startswith("stopped by the monitor"):
         # back down the way it came, to where the seal formed, and let go there
         down = planner.segment(robot.joint_positions(), segments["lift"].positions[0])
@@ -1351,7 +1354,7 @@ def execute_pick(
         # and the controller then held the arm where every later transit struck again
         # (twin level 2, scenes 1008-1009: 12 and 5 transits in a row stopped)
         executed.extend(back_out(robot, planner, segments))
-    return PickOutcome(executed, success, reason, peak[0])
+    return PickOutcome(executed, success, reason, peak[0], late)
 
 
 def retreat_to_start(robot: Robot, planner: Planner, transit: JointTrajectory) -> JointTrajectory:

@@ -740,8 +740,7 @@ def test_a_woken_bin_does_not_fling_its_objects():
 
 def test_a_failed_seal_says_what_the_lip_met():
     """The twin's verdict on a "no seal" attempt (``truth.no_seal`` in the record, for the
-    why table), and the vacuum off before the lift: the vacuum switched on in the air met
-    nothing; a cup whose lip the twin
+    why table): the vacuum switched on in the air met nothing; a cup whose lip the twin
     makes three times wider than the one the policy planned for reaches past the object's
     top, and the record says its rays met something else (the table below)."""
     from dataclasses import replace
@@ -754,19 +753,35 @@ def test_a_failed_seal_says_what_the_lip_met():
     robot.set_vacuum(False)
     planned_cup = robot.cup
     robot.cup = replace(planned_cup, radius=3 * planned_cup.radius)
-    vacuum_at_start = []  # whether the vacuum was on as each motion began
-    execute = robot.execute
-
-    def watched(traj, until=None):
-        vacuum_at_start.append(robot.vacuum_on)
-        return execute(traj, until)
-
-    robot.execute = watched
     res = pick_all(robot, planned_cup, PickConfig(max_attempts=1), oracle=robot)
     (a,) = res.attempts
     assert a.reason == "no seal", a.reason
     why = a.details["truth"]["no_seal"]
     assert why.startswith(f"object {a.object_id}: hit another object"), a.details
-    # on for the approach only: no seal, and the vacuum is off before the cup backs out
-    # (a seal forming on the way up would lift the object unwatched)
-    assert vacuum_at_start[:2] == [False, True] and not any(vacuum_at_start[2:])
+    assert a.details["lift"] == dict(peak_strain=None, late_seal=False)
+
+
+def test_a_seal_formed_as_the_cup_backs_out_is_watched_and_kept():
+    """A seal that forms only after the dwell, as the cup backs out of its press (the twin
+    held back from sealing until the lift begins): the lift runs watched, the object is
+    carried to the box, and the record says the seal came late. Before, the lift ran
+    unwatched as "no seal" and dropped the object from its top."""
+    from deploy.robot.twin import SimFetch, TwinConfig
+
+    robot = SimFetch(TwinConfig(seed=2, num_objects=3, level="1"))
+    motions = [0]
+    execute, update = robot.execute, robot._update_vacuum
+
+    def counted(traj, until=None):
+        motions[0] += 1
+        return execute(traj, until)
+
+    def held_back():  # no seal before the third motion (transit, approach, lift)
+        if motions[0] >= 3 or robot.joint is not None:
+            update()
+
+    robot.execute, robot._update_vacuum = counted, held_back
+    res = pick_all(robot, robot.cup, PickConfig(max_attempts=1), oracle=robot)
+    (a,) = res.attempts
+    assert a.success, a.reason
+    assert a.details["lift"]["late_seal"] and a.details["lift"]["peak_strain"] is not None
