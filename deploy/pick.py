@@ -1318,14 +1318,20 @@ def execute_pick(
     lift = run("lift", watch)
     late = not sealed and (peak[0] is not None or robot.vacuum_sealed())
     sealed = sealed or late  # a seal held at some point
-    if sealed and not lift.completed and lift.reason.startswith("stopped by the monitor"):
-        # back down the way it came, to where the seal formed, and let go there
+    if sealed and not lift.completed:
+        # back down the way it came, to where the seal formed, and let go there: the
+        # slip monitor stopped it, or the arm struck something on the way up (the place
+        # move, planned from the lift's top, was then refused where the arm stood and the
+        # object let go mid-air: twin level 2, 1 of 363 attempts at code cc648af)
         down = planner.segment(robot.joint_positions(), segments["lift"].positions[0])
         executed.append(robot.execute(down).executed)
         robot.set_vacuum(False)
         robot.wait(0.2)
-        run("lift")  # the cup, empty, straight back up out of the pile
-        reason = "seal slipping: set down"
+        if lift.reason.startswith("stopped by the monitor"):
+            run("lift")  # the cup, empty, straight back up out of the pile
+            reason = "seal slipping: set down"
+        else:  # the way up is blocked: out the way it came in (back_out below)
+            reason = f"lift: {lift.reason}; set down"
     elif not sealed:
         reason = "no seal"
     elif not robot.vacuum_sealed():

@@ -164,6 +164,48 @@ def test_a_slipping_seal_sets_the_object_down(substeps):
         assert ev[k + 1][0] is False, ev
 
 
+def test_a_lift_held_back_on_the_way_up_sets_the_object_down():
+    """A sealed lift the controller stops part way (the arm struck something: here the
+    twin's lift cut short and reported as a path-tolerance stop) is not carried on to
+    the box from where it stopped (that move starts at the lift's top and was refused
+    there, the object let go mid-air): the object goes back down to where it was
+    grasped, is let go there, and the cup backs out the way it came."""
+    from dataclasses import replace
+
+    from deploy.robot.twin import SimFetch, TwinConfig
+
+    robot = SimFetch(TwinConfig(seed=2, num_objects=3, level="1"))
+    z0 = {oid: robot.object_z(oid) for oid in robot.objects}
+    motions = [0]
+    execute = robot.execute
+
+    def struck_on_the_lift(traj, until=None):
+        motions[0] += 1
+        if motions[0] != 3:  # transit, approach, then the lift
+            return execute(traj, until)
+        steps = [0]
+
+        def after_a_while():
+            steps[0] += 1
+            return steps[0] > 20 or (until is not None and until())
+
+        ex = execute(traj, after_a_while)
+        return replace(ex, reason="path tolerance violated: struck in the test")
+
+    robot.execute = struck_on_the_lift
+    res = pick_all(robot, robot.cup, PickConfig(max_attempts=1), oracle=robot)
+    (a,) = res.attempts
+    assert a.reason == "lift: path tolerance violated: struck in the test; set down", a.reason
+    assert robot.object_z(a.object_id) - z0[a.object_id] < 0.01  # back where it lay
+    assert robot.joint is None and not robot.vacuum_sealed()
+    ev = [(e.on, e.sealed) for e in a.vacuum]
+    k = ev.index((True, True))
+    assert ev[k + 1][0] is False, ev  # let go with the seal still on: never dropped
+    # backed out along the approach and the transit: the arm where the attempt began
+    rest = np.array(robot.workspace.home)
+    assert np.abs(robot.joint_positions() - rest).max() < 0.05
+
+
 def test_substeps_integrate_the_same_scene_more_finely():
     """``TwinConfig.substeps``: the same clutter (made at the control step), PhysX stepped
     at timestep / substeps, the clock and the monitors still per control step."""
