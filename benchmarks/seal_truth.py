@@ -115,13 +115,20 @@ def main() -> None:
     ap.add_argument("--policy", default="analytic")
     ap.add_argument("--top", type=int, default=20, help="ranked grasps per frame judged")
     ap.add_argument("--calibration", default="auto")
+    ap.add_argument(
+        "--rough-sigmas",
+        type=float,
+        default=None,
+        help="analytic: the roughness test's depth sigmas (inf: off; default the policy's)",
+    )
     ap.add_argument("--csv", default=None)
     args = ap.parse_args()
     n, level = TWIN_PRESETS[args.preset]
     cal, lines = resolve_calibration(args.calibration, "sim", FETCH.name)
     print("\n".join(lines), file=sys.stderr)
     cfg = PickConfig(policy=args.policy)
-    policy = get_policy(cfg.policy)
+    kw = {} if args.rough_sigmas is None else {"rough_sigmas": args.rough_sigmas}
+    policy = get_policy(cfg.policy, **kw)
     segmenter = get_segmenter(SegmenterConfig("geometric"))
     rows = []
     for seed in seeds_of(args.seeds):

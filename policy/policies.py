@@ -93,6 +93,27 @@ def length_tolerance(
     return sigmas * np.sqrt(2.0) * res.depth if np.any(res.depth > 0) else None
 
 
+#: how many standard deviations of the estimated surface's depth the hits under the lip may
+#: depart from their quadric before the surface counts as not smooth there (a crease or a
+#: step the estimate rounds off; :data:`sim.suction.seal.ROUGH`). Measured on the first
+#: looks of ten level-2 bins (Carmine, calibrated; ``benchmarks/seal_truth.py``): on
+#: smooth surfaces the residual is 0.78 sigma (median; 99th percentile 1.18), on the 27
+#: ranked grasps that fail on the true meshes, all but one within the lip's radius of a
+#: bottle's shoulder or rim, 1.09 (median; 1.5-2.2 within 10 mm of the edge). 1.2 caught
+#: 19 of the 27 and lost 2 of 343 sealing grasps
+ROUGH_SIGMAS = 1.2
+
+
+def roughness_tolerance(
+    obs: Observation, cand: Candidates, sigmas: float = ROUGH_SIGMAS
+) -> np.ndarray | None:
+    """(M,) m of the hits' RMS departure from a smooth surface that the estimate's noise
+    explains at each candidate: ``sigmas`` times the standard deviation of its depth
+    there; None for exact depth (the seal model judges every edge in full there)."""
+    res = resolution_at(obs, cand.grasps.position)
+    return sigmas * res.depth if np.any(res.depth > 0) else None
+
+
 def _lever(cand: Candidates, com: np.ndarray) -> np.ndarray:
     """(M,) horizontal distance (m) from the contact to the centre of mass: the lever arm of
     the object's weight about the cup, whatever the approach direction."""
@@ -109,7 +130,9 @@ class AnalyticPolicy:
     off by the crop or the image's edge has an unknown centroid: its lever term is the
     worst (0), so that a grasp on the sliver seen does not win by it. On a surface
     estimated from noisy depth, strain is judged against what the sensor resolves there
-    (:data:`STRAIN_SIGMAS`, :func:`policy.surface.resolution_at`)."""
+    (:data:`STRAIN_SIGMAS`, :func:`policy.surface.resolution_at`), and a lip whose hits
+    depart from a smooth surface by more than the noise explains fails (a crease the
+    estimate rounds off, :data:`ROUGH_SIGMAS`)."""
 
     name: str = "analytic"
     strain_weight: float = 0.25
@@ -117,13 +140,19 @@ class AnalyticPolicy:
     lever_scale: float = 0.03  #: m of lever arm that halves the lever term
     mesh_step: int = 1  #: pixel step of the range-image mesh
     strain_sigmas: float = STRAIN_SIGMAS  #: sensor sigmas a ring edge may change unjudged
+    #: depth sigmas the lip's hits may depart from a smooth surface (:data:`ROUGH_SIGMAS`)
+    rough_sigmas: float = ROUGH_SIGMAS
 
     def score(self, obs: Observation, cand: Candidates, cup: CupSpec) -> np.ndarray:
         geom = observed_geometry(obs, self.mesh_step, _ids(obs, cand))
         g = cand.grasps
         ok = collision_check(geom, g, cup).ok
         ss = seal.simsuction_seal(
-            geom, g, cup, slope_tolerance=slope_tolerance(obs, cand, self.strain_sigmas)
+            geom,
+            g,
+            cup,
+            slope_tolerance=slope_tolerance(obs, cand, self.strain_sigmas),
+            roughness_tolerance=roughness_tolerance(obs, cand, self.rough_sigmas),
         )
         ok &= ss.ok
         quality = np.clip(1.0 - ss.max_strain / cup.deformation_threshold, 0.0, 1.0)

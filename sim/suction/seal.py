@@ -26,7 +26,7 @@ from sim.suction.cup import CupSpec
 from sim.suction.geometry import SceneGeometry
 
 # failure reasons (int8 codes stored with every candidate)
-OK, MISS, OTHER_OBJECT, DEFORMED, CONE_COLLISION, HOLE = 0, 1, 2, 3, 4, 5
+OK, MISS, OTHER_OBJECT, DEFORMED, CONE_COLLISION, HOLE, ROUGH = 0, 1, 2, 3, 4, 5, 6
 REASONS = {
     OK: "ok",
     MISS: "ray missed",
@@ -34,6 +34,7 @@ REASONS = {
     DEFORMED: "deformation over threshold",
     CONE_COLLISION: "cone face collides",
     HOLE: "hole inside the ring",
+    ROUGH: "not smooth under the lip",
 }
 
 
@@ -90,15 +91,21 @@ def seal_rays(grasps: Grasps, cup: CupSpec) -> np.ndarray:
 
 
 @lru_cache(maxsize=8)
+def _quadric_design(rings: int, vertices: int) -> np.ndarray:
+    """(V, 6) the monomials 1, u, v, u^2, uv, v^2 of the ring vertices (lip radii)."""
+    r = np.repeat(np.arange(1, rings + 1) / rings, vertices)
+    phi = np.tile(2 * np.pi * np.arange(vertices) / vertices, rings)
+    u, v = r * np.cos(phi), r * np.sin(phi)
+    return np.stack([np.ones_like(u), u, v, u * u, u * v, v * v], axis=1)
+
+
+@lru_cache(maxsize=8)
 def _quadric_fit(rings: int, vertices: int) -> tuple[np.ndarray, np.ndarray]:
     """(6, V) the least-squares pseudo-inverse of the monomials 1, u, v, u^2, uv, v^2 of the
     ring vertices' in-plane offsets (u, v in lip radii), and (V, 6) what each ring edge's
     change of the fitted t is per coefficient over its undeformed length (the closing edge
     of each ring last), for rings of unit outer radius."""
-    r = np.repeat(np.arange(1, rings + 1) / rings, vertices)
-    phi = np.tile(2 * np.pi * np.arange(vertices) / vertices, rings)
-    u, v = r * np.cos(phi), r * np.sin(phi)
-    a = np.stack([np.ones_like(u), u, v, u * u, u * v, v * v], axis=1).reshape(rings, vertices, 6)
+    a = _quadric_design(rings, vertices).reshape(rings, vertices, 6)
     edge = np.roll(a, -1, axis=1) - a  # vertex j+1 minus j, the last to the first
     l0 = 2 * (np.arange(1, rings + 1) / rings) * np.sin(np.pi / vertices)
     return np.linalg.pinv(a.reshape(-1, 6)), (edge / l0[:, None, None]).reshape(-1, 6)
@@ -125,11 +132,23 @@ def smooth_ratio(t: np.ndarray, cup: CupSpec) -> np.ndarray:
     return ratio.max(axis=1).astype(np.float32)
 
 
+def quadric_residual(t: np.ndarray, cup: CupSpec) -> np.ndarray:
+    """(M,) m, the RMS departure of a candidate's hit distances ``t`` (M, rings, vertices)
+    from the quadric they fit (:func:`smooth_ratio`'s): what a smooth surface under the lip
+    does not explain, an edge or a step the noise allowance would let pass."""
+    m = len(t)
+    t = np.asarray(t, np.float64).reshape(m, -1)
+    coef = np.einsum("kv,mv->mk", _quadric_fit(cup.rings, cup.vertices)[0], t)
+    fit = np.einsum("vk,mk->mv", _quadric_design(cup.rings, cup.vertices), coef)
+    return np.sqrt(np.mean((t - fit) ** 2, axis=1))
+
+
 def simsuction_seal(
     geom: SceneGeometry,
     grasps: Grasps,
     cup: CupSpec,
     slope_tolerance: np.ndarray | None = None,
+    roughness_tolerance: np.ndarray | None = None,
 ) -> SealResult:
     """The 960-ray Sim-Suction seal model; all rays of all candidates in one cast.
 
@@ -171,6 +190,9 @@ def simsuction_seal(
             ratio = np.maximum(ratio, smooth_ratio(np.where(any_miss[:, None, None], 0.0, t), cup))
     max_strain = np.sqrt(1 + ratio * ratio) - 1
     reason = np.full(m, OK, np.int8)
+    if roughness_tolerance is not None:
+        rough = quadric_residual(np.where(any_miss[:, None, None], 0.0, t), cup)
+        reason[rough > np.asarray(roughness_tolerance)] = ROUGH
     reason[max_strain > cup.deformation_threshold] = DEFORMED
     reason[other] = OTHER_OBJECT
     reason[any_miss] = MISS

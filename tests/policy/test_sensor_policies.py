@@ -19,14 +19,16 @@ from policy.observation import (
     observation_from_scene,
     observation_from_view,
 )
-from policy.policies import get_policy, slope_tolerance
+from policy.policies import AnalyticPolicy, get_policy, slope_tolerance
 from policy.surface import observed_geometry
 from sim.camera import View
 from sim.cloud import backproject
 from sim.depth_model import apply_depth_model
+from sim.grasp import Grasps
 from sim.scene_dir import read_scene
 from sim.suction import seal
 from sim.suction.cup import load_cup
+from sim.suction.geometry import SceneGeometry
 from tests.policy.conftest import box, raycast_view
 
 CUP = load_cup("bellows_15mm")
@@ -279,3 +281,47 @@ def test_small_dropouts_inside_a_surface_are_filled_and_shadows_are_not(plate):
     assert (est.depth[cy - 1 : cy + 2, rim - 1 : rim + 2] == 0).all()
     none = estimate_surface(depth, exact.K, seg, CARMINE, DepthFilterConfig(max_hole_px=0))
     assert (none.depth[cy + 31, cx - 39] == 0).all()
+
+
+def _lying_bottle(r: float = 0.04, h: float = 0.12) -> trimesh.Trimesh:
+    """The generator's bottle without its neck: a body of radius ``r`` and a cone shoulder
+    (height 1.2 r, so it meets the body at a 40 degree crease), lying along +x on z = 0
+    with the crease at x = h / 2."""
+    body = trimesh.creation.cylinder(radius=r, height=h, sections=128)
+    body.apply_translation([0, 0, h / 2])
+    shoulder = trimesh.creation.cone(radius=0.999 * r, height=1.2 * r, sections=128)
+    shoulder.apply_translation([0, 0, h - 0.001])
+    m = trimesh.boolean.union([body, shoulder])
+    m.apply_transform(trimesh.transformations.rotation_matrix(np.pi / 2, [0, 1, 0]))
+    m.apply_translation([-h / 2, 0, r])
+    return m
+
+
+@pytest.mark.parametrize("seed", [3, 4])
+def test_a_bottles_shoulder_rounded_off_by_the_estimate_is_no_grasp(seed):
+    """Level-2 no seals (issue 17): grasps on a bottle's body within a lip radius of its
+    shoulder fail on the true mesh (strain 0.3-0.5), but the Carmine estimate rounds the
+    40 degree crease over its fitting window, so the analytic policy's seal, with its
+    noise allowance, passed them. The lip's hits depart from their quadric by more than
+    the estimate's noise explains there (:data:`policy.policies.ROUGH_SIGMAS`): now they
+    score 0, and the body away from the shoulder still seals."""
+    bottle = _lying_bottle()
+    ground = box([0.4, 0.4, 0.01], [0, 0, -0.005])
+    exact = raycast_view({1: bottle, 2: ground}, [0.0, -0.15, 0.75], [0, 0, 0], 320, 240, 570.34)
+    obs = observation_from_view(_sense(exact, seed), voxel=0.0, sensor=CARMINE)
+    # on the body's top line: 8 cm and 6 cm from the crease, then 10 and 12 mm from it
+    spots = [[-0.02, 0, 0.08], [0.0, 0, 0.08], [0.05, 0, 0.08], [0.048, 0, 0.08]]
+    idx = [int(np.argmin(np.linalg.norm(obs.points - p, axis=1))) for p in spots]
+    cand = poses(obs, np.array(idx), CUP.radius)
+    # the truth: the same cups cast along their approach onto the exact meshes
+    g = cand.grasps
+    a = g.rotation[:, :, 0]
+    true_geom = SceneGeometry({1: bottle, 2: ground})
+    hits = true_geom.cast(g.position - 0.03 * a, a)
+    on_truth = Grasps(g.object_id, g.position + (hits.t[:, None] - 0.03) * a, g.rotation)
+    truth = seal.simsuction_seal(true_geom, on_truth, CUP)
+    assert truth.ok.tolist() == [True, True, False, False], truth.max_strain
+    before = AnalyticPolicy(rough_sigmas=np.inf).score(obs, cand, CUP)
+    assert (before > 0.5).all(), before  # what the policy believed without the test
+    now = AnalyticPolicy().score(obs, cand, CUP)
+    assert (now[:2] > 0.5).all() and (now[2:] == 0).all(), now

@@ -246,15 +246,7 @@ def test_a_noise_allowance_still_judges_the_tilt_and_curvature_under_the_whole_l
         assert seal.simsuction_seal(plate, tilted, CUP).ok[0] == sealed, deg
     # a plane meshed every 1.6 mm (a Carmine pixel at 1 m) with 0.2 mm of noise per vertex
     # (about the estimated surface's): the noise breaks the exact reading, not the fit
-    rng = np.random.default_rng(0)
-    n = 63
-    xs = np.linspace(-0.05, 0.05, n)
-    vx, vy = np.meshgrid(xs, xs)
-    v = np.stack([vx.ravel(), vy.ravel(), 0.02 + rng.normal(0, 2e-4, vx.size)], axis=1)
-    i = np.arange(n - 1)
-    q = (i[:, None] * n + i[None, :]).ravel()
-    faces = np.concatenate([np.stack([q, q + 1, q + n + 1], 1), np.stack([q, q + n + 1, q + n], 1)])
-    bumpy = SceneGeometry({1: trimesh.Trimesh(v, faces, process=False)})
+    bumpy = _noisy_plane(2e-4)
     g = top_grasp(0, 0, 0.02)
     assert not seal.simsuction_seal(bumpy, g, CUP).ok[0]
     res = seal.simsuction_seal(bumpy, g, CUP, tol)
@@ -262,3 +254,61 @@ def test_a_noise_allowance_still_judges_the_tilt_and_curvature_under_the_whole_l
     t = bumpy.cast_rays(seal.seal_rays(g, CUP)).t.reshape(1, CUP.rings, CUP.vertices)
     assert seal.smooth_ratio(t, CUP)[0] < 0.05
     assert seal.smooth_ratio(np.zeros((1, CUP.rings, CUP.vertices)), CUP)[0] == 0.0
+
+
+def _creased_sheet(deg: float, step: float = 0.0005) -> SceneGeometry:
+    """A sheet at z = 0.02 for x < 0 that bends down by ``deg`` at x = 0 (a sharp crease,
+    like a bottle's shoulder meeting its body), meshed every ``step`` m."""
+    xs = np.arange(-0.05, 0.05 + 1e-9, step)
+    n = len(xs)
+    z = 0.02 - np.maximum(xs, 0.0) * np.tan(np.radians(deg))
+    vx, vy = np.meshgrid(xs, xs)
+    v = np.stack([vx.ravel(), vy.ravel(), np.tile(z, n)], axis=1)
+    i = np.arange(n - 1)
+    q = (i[:, None] * n + i[None, :]).ravel()
+    faces = np.concatenate([np.stack([q, q + 1, q + n + 1], 1), np.stack([q, q + n + 1, q + n], 1)])
+    return SceneGeometry({1: trimesh.Trimesh(v, faces, process=False)})
+
+
+def _noisy_plane(sigma: float, seed: int = 0) -> SceneGeometry:
+    """A plane at z = 0.02 meshed every 1.6 mm with ``sigma`` m of noise per vertex."""
+    rng = np.random.default_rng(seed)
+    n = 63
+    xs = np.linspace(-0.05, 0.05, n)
+    vx, vy = np.meshgrid(xs, xs)
+    v = np.stack([vx.ravel(), vy.ravel(), 0.02 + rng.normal(0, sigma, vx.size)], axis=1)
+    i = np.arange(n - 1)
+    q = (i[:, None] * n + i[None, :]).ravel()
+    faces = np.concatenate([np.stack([q, q + 1, q + n + 1], 1), np.stack([q, q + n + 1, q + n], 1)])
+    return SceneGeometry({1: trimesh.Trimesh(v, faces, process=False)})
+
+
+def test_a_crease_under_the_lip_that_the_noise_allowance_hides_fails_as_rough():
+    """A 40 degree crease 10 mm from the cup's centre, the cup square to the near side:
+    the far side's slope breaks the seal exactly; with a slope allowance for noise (0.45,
+    the Carmine's at 1 m) the edges pass and the fitted quadric averages the crease into
+    a gentle curve, so the allowance alone lets it pass. The hits' departure from that
+    quadric (0.4 mm) is more than a 0.3 mm roughness allowance explains: ROUGH. Smooth
+    surfaces keep their verdicts under the same allowance: a 4 cm rod (curved but a
+    quadric), and a plane with 0.2 mm of noise per vertex."""
+    tol, rough = np.array([0.45], np.float32), np.array([3e-4])
+    sheet = _creased_sheet(40.0)
+    g = top_grasp(-0.01, 0, 0.02)
+    exact = seal.simsuction_seal(sheet, g, CUP)
+    assert not exact.ok[0] and exact.reason[0] == seal.DEFORMED, exact.max_strain
+    assert seal.simsuction_seal(sheet, g, CUP, tol).ok[0]
+    res = seal.simsuction_seal(sheet, g, CUP, tol, rough)
+    assert not res.ok[0] and res.reason[0] == seal.ROUGH
+    t = sheet.cast_rays(seal.seal_rays(g, CUP)).t.reshape(1, CUP.rings, CUP.vertices)
+    assert 3.5e-4 < seal.quadric_residual(t, CUP)[0] < 4.5e-4
+    # a cup far enough from the crease that its lip stays on the flat side
+    assert seal.simsuction_seal(sheet, top_grasp(-0.02, 0, 0.02), CUP, tol, rough).ok[0]
+    wide = SceneGeometry({1: _lying_cylinder(0.04)})
+    assert seal.simsuction_seal(wide, top_grasp(0, 0, 0.04), CUP, tol, rough).ok[0]
+    bumpy = _noisy_plane(2e-4)
+    res = seal.simsuction_seal(bumpy, top_grasp(0, 0, 0.02), CUP, tol, rough)
+    assert res.ok[0], res.reason
+    # any quadric is fitted exactly: nothing is left of a paraboloid's hits
+    r2 = np.repeat((np.arange(1, CUP.rings + 1) / CUP.rings) ** 2, CUP.vertices)
+    t = (0.015 + 0.003 * r2).reshape(1, CUP.rings, CUP.vertices)
+    assert seal.quadric_residual(t, CUP)[0] < 1e-9
