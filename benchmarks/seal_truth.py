@@ -148,7 +148,8 @@ def main() -> None:
             robot, planner, segmenter, robot.workspace.crop, cfg.prompt, fusion, cfg.views, {}
         )
         fused = fuse_looks([look], LoopMemory(), cfg)
-        g, scores, _, _ = rank_views([look], fused, policy, cup, cfg, cfg.layer)
+        g, scores, _, no_grasp = rank_views([look], fused, policy, cup, cfg, cfg.layer)
+        with_grasp = len(np.unique(g.object_id))
         g, scores = g.subset(np.arange(min(args.top, len(g)))), scores[: args.top]
         oid, strain, ok, why, off, aligned, mis, edge = true_seal(robot, g)
         # what the policy believed there: its seal on the observed surface, with and without
@@ -197,7 +198,11 @@ def main() -> None:
             )
         robot.close()
         fails = sum(1 for r in rows if r["seed"] == seed and not r["ok"])
-        print(f"seed {seed}: {len(g)} ranked grasps judged, {fails} fail the true seal", flush=True)
+        print(
+            f"seed {seed}: {len(g)} ranked grasps judged, {fails} fail the true seal; "
+            f"{with_grasp} targets with a ranked grasp, {len(no_grasp)} without",
+            flush=True,
+        )
     if args.csv:
         with open(args.csv, "w", newline="") as f:
             wr = csv.DictWriter(f, fieldnames=list(rows[0]))

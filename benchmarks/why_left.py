@@ -6,7 +6,8 @@ visible object, through the policy layer stage by stage.
 For each instance the segmenter found in the attempt's first view: candidates, those the
 safety margins dropped (ground, neighbour), and of the rest the Sim-Suction seal's verdict
 on the observed surface (ok, ray missed: the ring runs off the observed surface; hit
-another object: it runs onto a neighbour's; deformed) and the collision check's. With
+another object: it runs onto a neighbour's; deformed; not smooth under the lip: a crease
+the estimate rounds off) and the collision check's. With
 ``--png``, the depth image and the instance masks with each kept candidate coloured by
 its seal verdict. Prints a markdown table. Uses the logged run's layer (the main one, and
 the fallback layer where the run has one) and the analytic policy's seal test whatever
@@ -25,7 +26,7 @@ from deploy.log.trial_log import read_trials
 from deploy.pick import to_policy_observation
 from deploy.planning.planner import make_planner
 from policy.layer import KEPT, NEAR_NEIGHBOUR, ON_GROUND, candidate_points, poses, safety_margin
-from policy.policies import slope_tolerance
+from policy.policies import roughness_tolerance, slope_tolerance
 from policy.surface import observed_geometry
 from sim.suction import seal
 from sim.suction.collision_check import collision_check
@@ -40,7 +41,9 @@ def stages(pobs, cup, layer):
     kept = cand.subset(why == KEPT)
     geom = observed_geometry(pobs, 1, kept.point_ids)
     col = collision_check(geom, kept.grasps, cup)
-    ss = seal.simsuction_seal(geom, kept.grasps, cup, slope_tolerance(pobs, kept))
+    ss = seal.simsuction_seal(
+        geom, kept.grasps, cup, slope_tolerance(pobs, kept), roughness_tolerance(pobs, kept)
+    )
     rows = []
     for o in np.unique(cand.grasps.object_id):
         m, k = cand.grasps.object_id == o, kept.grasps.object_id == o
