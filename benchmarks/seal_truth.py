@@ -121,6 +121,12 @@ def main() -> None:
         default=None,
         help="analytic: the roughness test's depth sigmas (inf: off; default the policy's)",
     )
+    ap.add_argument(
+        "--rough-margin",
+        type=float,
+        default=None,
+        help="analytic: m of smooth surface past the lip",
+    )
     ap.add_argument("--csv", default=None)
     args = ap.parse_args()
     n, level = TWIN_PRESETS[args.preset]
@@ -128,6 +134,8 @@ def main() -> None:
     print("\n".join(lines), file=sys.stderr)
     cfg = PickConfig(policy=args.policy)
     kw = {} if args.rough_sigmas is None else {"rough_sigmas": args.rough_sigmas}
+    if args.rough_margin is not None:
+        kw["rough_margin"] = args.rough_margin
     policy = get_policy(cfg.policy, **kw)
     segmenter = get_segmenter(SegmenterConfig("geometric"))
     rows = []

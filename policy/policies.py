@@ -7,7 +7,7 @@ Each supplies only the score stage of :mod:`policy.layer`."""
 from __future__ import annotations
 
 from collections.abc import Iterable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 from scipy.spatial import cKDTree
@@ -102,6 +102,13 @@ def length_tolerance(
 #: bottle's shoulder or rim, 1.09 (median; 1.5-2.2 within 10 mm of the edge). 1.2 caught
 #: 19 of the 27 and lost 2 of 343 sealing grasps
 ROUGH_SIGMAS = 1.2
+#: m past the lip over which the surface must be as smooth (the roughness test run on a ring
+#: this much wider). A crease the estimate rounds off lies a few mm from where the observed
+#: surface bends: on level-2 first looks (calibrated Carmine, seeds 1000-1009) every ranked
+#: grasp that failed the true seal lay 10-15 mm from a sharp edge, the lip's 15 mm radius
+#: crossing it by under 5 mm, and 3 mm more of smooth surface cut those from 8 of 287 to 3
+#: (docs/policies.md)
+ROUGH_MARGIN = 0.003
 
 
 def roughness_tolerance(
@@ -142,19 +149,26 @@ class AnalyticPolicy:
     strain_sigmas: float = STRAIN_SIGMAS  #: sensor sigmas a ring edge may change unjudged
     #: depth sigmas the lip's hits may depart from a smooth surface (:data:`ROUGH_SIGMAS`)
     rough_sigmas: float = ROUGH_SIGMAS
+    #: m past the lip radius over which the surface must be smooth too (:data:`ROUGH_MARGIN`)
+    rough_margin: float = ROUGH_MARGIN
 
     def score(self, obs: Observation, cand: Candidates, cup: CupSpec) -> np.ndarray:
         geom = observed_geometry(obs, self.mesh_step, _ids(obs, cand))
         g = cand.grasps
         ok = collision_check(geom, g, cup).ok
+        rough = roughness_tolerance(obs, cand, self.rough_sigmas)
         ss = seal.simsuction_seal(
             geom,
             g,
             cup,
             slope_tolerance=slope_tolerance(obs, cand, self.strain_sigmas),
-            roughness_tolerance=roughness_tolerance(obs, cand, self.rough_sigmas),
+            roughness_tolerance=rough,
         )
         ok &= ss.ok
+        if self.rough_margin > 0 and rough is not None and ok.any():
+            wide = replace(cup, radius=cup.radius + self.rough_margin)
+            k = np.flatnonzero(ok)
+            ok[k[seal.lip_roughness(geom, g.subset(k), wide) > rough[k]]] = False
         quality = np.clip(1.0 - ss.max_strain / cup.deformation_threshold, 0.0, 1.0)
         lever = 1.0 / (1.0 + _lever(cand, _centroids(obs, cand)) / self.lever_scale)
         lever = np.where(_cut_off(obs, cand), 0.0, lever)

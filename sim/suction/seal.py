@@ -143,6 +143,18 @@ def quadric_residual(t: np.ndarray, cup: CupSpec) -> np.ndarray:
     return np.sqrt(np.mean((t - fit) ** 2, axis=1))
 
 
+def lip_roughness(geom: SceneGeometry, grasps: Grasps, cup: CupSpec) -> np.ndarray:
+    """(M,) m, :func:`quadric_residual` of the hits of ``cup``'s rings (0 where a ray
+    misses: a miss is judged by :func:`simsuction_seal`). With a cup wider than the lip,
+    how smooth the surface is just past the lip."""
+    m = len(grasps)
+    if m == 0:
+        return np.zeros(0)
+    t = geom.cast_rays(seal_rays(grasps, cup)).t.reshape(m, cup.rings, cup.vertices)
+    miss = ~(t.reshape(m, -1).max(axis=1) <= cup.standoff + cup.radius * 2)
+    return quadric_residual(np.where(miss[:, None, None], 0.0, t), cup)
+
+
 def simsuction_seal(
     geom: SceneGeometry,
     grasps: Grasps,
