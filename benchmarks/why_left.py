@@ -6,8 +6,8 @@ visible object, through the policy layer stage by stage.
 For each instance the segmenter found in the attempt's first view: candidates, those the
 safety margins dropped (ground, neighbour), and of the rest the Sim-Suction seal's verdict
 on the observed surface (ok, ray missed: the ring runs off the observed surface; hit
-another object: it runs onto a neighbour's; deformed; not smooth under the lip: a crease
-the estimate rounds off) and the collision check's. With
+another object: it runs onto a neighbour's; deformed; not smooth under the lip or 3 mm
+past it: a crease the estimate rounds off) and the collision check's. With
 ``--png``, the depth image and the instance masks with each kept candidate coloured by
 its seal verdict. Prints a markdown table. Uses the logged run's layer (the main one, and
 the fallback layer where the run has one) and the analytic policy's seal test whatever
@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import argparse
 from collections import Counter
+from dataclasses import replace
 
 import numpy as np
 
@@ -26,7 +27,7 @@ from deploy.log.trial_log import read_trials
 from deploy.pick import to_policy_observation
 from deploy.planning.planner import make_planner
 from policy.layer import KEPT, NEAR_NEIGHBOUR, ON_GROUND, candidate_points, poses, safety_margin
-from policy.policies import roughness_tolerance, slope_tolerance
+from policy.policies import ROUGH_MARGIN, roughness_tolerance, slope_tolerance
 from policy.surface import observed_geometry
 from sim.suction import seal
 from sim.suction.collision_check import collision_check
@@ -41,9 +42,13 @@ def stages(pobs, cup, layer):
     kept = cand.subset(why == KEPT)
     geom = observed_geometry(pobs, 1, kept.point_ids)
     col = collision_check(geom, kept.grasps, cup)
-    ss = seal.simsuction_seal(
-        geom, kept.grasps, cup, slope_tolerance(pobs, kept), roughness_tolerance(pobs, kept)
-    )
+    rough = roughness_tolerance(pobs, kept)
+    ss = seal.simsuction_seal(geom, kept.grasps, cup, slope_tolerance(pobs, kept), rough)
+    if rough is not None and ss.ok.any():  # smooth past the lip too, as the policy asks
+        k = np.flatnonzero(ss.ok)
+        wide = replace(cup, radius=cup.radius + ROUGH_MARGIN)
+        past = k[seal.lip_roughness(geom, kept.grasps.subset(k), wide) > rough[k]]
+        ss.ok[past], ss.reason[past] = False, seal.ROUGH
     rows = []
     for o in np.unique(cand.grasps.object_id):
         m, k = cand.grasps.object_id == o, kept.grasps.object_id == o

@@ -144,9 +144,10 @@ def quadric_residual(t: np.ndarray, cup: CupSpec) -> np.ndarray:
 
 
 def lip_roughness(geom: SceneGeometry, grasps: Grasps, cup: CupSpec) -> np.ndarray:
-    """(M,) m, :func:`quadric_residual` of the hits of ``cup``'s rings (0 where a ray
-    misses: a miss is judged by :func:`simsuction_seal`). With a cup wider than the lip,
-    how smooth the surface is just past the lip."""
+    """(M,) m, :func:`quadric_residual` of the hits of ``cup``'s rings on any surface (0
+    where a ray hits nothing: a miss is :func:`simsuction_seal`'s verdict). With a cup wider
+    than the lip, how smooth the surface is just past the lip: a ring that runs past the
+    object's edge onto what lies below departs from its quadric as a crease does."""
     m = len(grasps)
     if m == 0:
         return np.zeros(0)

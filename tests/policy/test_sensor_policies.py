@@ -325,3 +325,30 @@ def test_a_bottles_shoulder_rounded_off_by_the_estimate_is_no_grasp(seed):
     assert (before > 0.5).all(), before  # what the policy believed without the test
     now = AnalyticPolicy().score(obs, cand, CUP)
     assert (now[:2] > 0.5).all() and (now[2:] == 0).all(), now
+
+
+@pytest.mark.parametrize("seed", [5, 6])
+def test_a_shoulder_just_past_the_lip_is_judged_on_a_wider_ring(seed):
+    """The lip 14 mm from the bottle's shoulder (its 15 mm radius crossing the crease by
+    1 mm) fails on the true mesh, but the estimate bends a few mm later than the mesh does,
+    so the lip's own hits look smooth: with the roughness judged on the lip alone
+    (``rough_margin=0``) it passes. Judged on a ring 3 mm wider
+    (:data:`policy.policies.ROUGH_MARGIN`) it scores 0, while the body 22 mm and more
+    from the shoulder still seals."""
+    bottle = _lying_bottle()
+    ground = box([0.4, 0.4, 0.01], [0, 0, -0.005])
+    exact = raycast_view({1: bottle, 2: ground}, [0.0, -0.15, 0.75], [0, 0, 0], 320, 240, 570.34)
+    obs = observation_from_view(_sense(exact, seed), voxel=0.0, sensor=CARMINE)
+    spots = [[0.0, 0, 0.08], [0.038, 0, 0.08], [0.046, 0, 0.08]]  # 60, 22, 14 mm off
+    idx = [int(np.argmin(np.linalg.norm(obs.points - p, axis=1))) for p in spots]
+    cand = poses(obs, np.array(idx), CUP.radius)
+    g = cand.grasps
+    a = g.rotation[:, :, 0]
+    true_geom = SceneGeometry({1: bottle, 2: ground})
+    hits = true_geom.cast(g.position - 0.03 * a, a)
+    on_truth = Grasps(g.object_id, g.position + (hits.t[:, None] - 0.03) * a, g.rotation)
+    assert seal.simsuction_seal(true_geom, on_truth, CUP).ok.tolist() == [True, True, False]
+    lip_only = AnalyticPolicy(rough_margin=0.0).score(obs, cand, CUP)
+    assert (lip_only > 0.5).all(), lip_only
+    now = AnalyticPolicy().score(obs, cand, CUP)
+    assert (now[:2] > 0.5).all() and now[2] == 0, now

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 import trimesh
@@ -312,3 +314,21 @@ def test_a_crease_under_the_lip_that_the_noise_allowance_hides_fails_as_rough():
     r2 = np.repeat((np.arange(1, CUP.rings + 1) / CUP.rings) ** 2, CUP.vertices)
     t = (0.015 + 0.003 * r2).reshape(1, CUP.rings, CUP.vertices)
     assert seal.quadric_residual(t, CUP)[0] < 1e-9
+
+
+def test_lip_roughness_of_a_wider_ring_sees_a_crease_just_past_the_lip():
+    """A 40 degree crease 16.5 mm from the cup's centre: the 15 mm lip lies on the flat
+    side (residual 0), a ring 3 mm wider crosses the crease by 1.5 mm and departs from its
+    quadric. Past the sheet's end, a wider ring that falls to the ground below is rough; one
+    that hits nothing there reads 0 (the miss is the seal model's)."""
+    sheet = _creased_sheet(40.0)
+    g = top_grasp(-0.0165, 0, 0.02)
+    assert seal.lip_roughness(sheet, g, CUP)[0] < 1e-6
+    wide = replace(CUP, radius=CUP.radius + 0.003)
+    assert seal.lip_roughness(sheet, g, wide)[0] > 2e-5
+    at_end = top_grasp(-0.0335, 0, 0.02)  # the lip ends 1.5 mm short of the sheet's end
+    assert seal.lip_roughness(sheet, at_end, CUP)[0] < 1e-6
+    assert seal.lip_roughness(sheet, at_end, wide)[0] > 1e-3
+    floating = SceneGeometry(dict(sheet.meshes), ground_z=None)
+    assert seal.lip_roughness(floating, at_end, wide)[0] == 0.0
+    assert len(seal.lip_roughness(sheet, g.subset(np.zeros(0, int)), CUP)) == 0
