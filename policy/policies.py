@@ -103,8 +103,8 @@ def length_tolerance(
 #: 19 of the 27 and lost 2 of 343 sealing grasps
 ROUGH_SIGMAS = 1.2
 #: m past the lip over which the surface must be as smooth (the roughness test run on a ring
-#: this much wider). A crease the estimate rounds off lies a few mm from where the observed
-#: surface bends: on level-2 first looks (calibrated Carmine, seeds 1000-1009) every ranked
+#: this much wider): the estimate spreads a crease into a bend that a quadric over the lip
+#: alone can fit. On level-2 first looks (calibrated Carmine, seeds 1000-1009) every ranked
 #: grasp that failed the true seal lay 10-15 mm from a sharp edge, the lip's 15 mm radius
 #: crossing it by under 5 mm, and 3 mm more of smooth surface cut those from 8 of 287 to 3
 #: (docs/policies.md)

@@ -330,8 +330,8 @@ def test_a_bottles_shoulder_rounded_off_by_the_estimate_is_no_grasp(seed):
 @pytest.mark.parametrize("seed", [5, 6])
 def test_a_shoulder_just_past_the_lip_is_judged_on_a_wider_ring(seed):
     """The lip 14 mm from the bottle's shoulder (its 15 mm radius crossing the crease by
-    1 mm) fails on the true mesh, but the estimate bends a few mm later than the mesh does,
-    so the lip's own hits look smooth: with the roughness judged on the lip alone
+    1 mm) fails on the true mesh, but the estimate spreads the crease into a gentle bend
+    that a quadric over the lip's hits still fits: with the roughness judged on the lip alone
     (``rough_margin=0``) it passes. Judged on a ring 3 mm wider
     (:data:`policy.policies.ROUGH_MARGIN`) it scores 0, while the body 22 mm and more
     from the shoulder still seals."""
