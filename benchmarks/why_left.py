@@ -6,8 +6,8 @@ visible object, through the policy layer stage by stage.
 For each instance the segmenter found in the attempt's first view: candidates, those the
 safety margins dropped (ground, neighbour), and of the rest the Sim-Suction seal's verdict
 on the observed surface (ok, ray missed: the ring runs off the observed surface; hit
-another object: it runs onto a neighbour's; deformed; not smooth under the lip or 3 mm
-past it: a crease the estimate rounds off) and the collision check's. With
+another object: it runs onto a neighbour's; deformed; not smooth under the lip (or past
+it, with a ``ROUGH_MARGIN``): a crease the estimate rounds off) and the collision check's. With
 ``--png``, the depth image and the instance masks with each kept candidate coloured by
 its seal verdict. Prints a markdown table. Uses the logged run's layer (the main one, and
 the fallback layer where the run has one) and the analytic policy's seal test whatever
@@ -44,7 +44,7 @@ def stages(pobs, cup, layer):
     col = collision_check(geom, kept.grasps, cup)
     rough = roughness_tolerance(pobs, kept)
     ss = seal.simsuction_seal(geom, kept.grasps, cup, slope_tolerance(pobs, kept), rough)
-    if rough is not None and ss.ok.any():  # smooth past the lip too, as the policy asks
+    if ROUGH_MARGIN > 0 and rough is not None and ss.ok.any():  # as the policy asks
         k = np.flatnonzero(ss.ok)
         wide = replace(cup, radius=cup.radius + ROUGH_MARGIN)
         past = k[seal.lip_roughness(geom, kept.grasps.subset(k), wide) > rough[k]]

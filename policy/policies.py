@@ -104,11 +104,11 @@ def length_tolerance(
 ROUGH_SIGMAS = 1.2
 #: m past the lip over which the surface must be as smooth (the roughness test run on a ring
 #: this much wider): the estimate spreads a crease into a bend that a quadric over the lip
-#: alone can fit. On level-2 first looks (calibrated Carmine, seeds 1000-1009) every ranked
-#: grasp that failed the true seal lay 10-15 mm from a sharp edge, the lip's 15 mm radius
-#: crossing it by under 5 mm, and 3 mm more of smooth surface cut those from 8 of 287 to 3
-#: (docs/policies.md)
-ROUGH_MARGIN = 0.003
+#: alone can fit. Off (0) by default: 3 mm cut the ranked grasps failing the true seal on
+#: level-2 first looks (calibrated Carmine, seeds 1000-1009, where it was chosen) from 8 of
+#: 287 to 3, but held out and at level 1 it changed 2 of 600 to 2, and six level-2 bins
+#: picked no more (docs/policies.md, "And 3 mm past it")
+ROUGH_MARGIN = 0.0
 
 
 def roughness_tolerance(
@@ -165,7 +165,7 @@ class AnalyticPolicy:
             roughness_tolerance=rough,
         )
         ok &= ss.ok
-        if self.rough_margin > 0 and rough is not None and ok.any():
+        if self.rough_margin > 0 and rough is not None and ok.any():  # off by default
             wide = replace(cup, radius=cup.radius + self.rough_margin)
             k = np.flatnonzero(ok)
             ok[k[seal.lip_roughness(geom, g.subset(k), wide) > rough[k]]] = False

@@ -332,9 +332,9 @@ def test_a_shoulder_just_past_the_lip_is_judged_on_a_wider_ring(seed):
     """The lip 14 mm from the bottle's shoulder (its 15 mm radius crossing the crease by
     1 mm) fails on the true mesh, but the estimate spreads the crease into a gentle bend
     that a quadric over the lip's hits still fits: with the roughness judged on the lip alone
-    (``rough_margin=0``) it passes. Judged on a ring 3 mm wider
-    (:data:`policy.policies.ROUGH_MARGIN`) it scores 0, while the body 22 mm and more
-    from the shoulder still seals."""
+    (``rough_margin=0``, the default) it passes. Judged on a ring 3 mm wider
+    (``rough_margin=0.003``) it scores 0, while the body 22 mm and more from the shoulder
+    still seals."""
     bottle = _lying_bottle()
     ground = box([0.4, 0.4, 0.01], [0, 0, -0.005])
     exact = raycast_view({1: bottle, 2: ground}, [0.0, -0.15, 0.75], [0, 0, 0], 320, 240, 570.34)
@@ -350,5 +350,5 @@ def test_a_shoulder_just_past_the_lip_is_judged_on_a_wider_ring(seed):
     assert seal.simsuction_seal(true_geom, on_truth, CUP).ok.tolist() == [True, True, False]
     lip_only = AnalyticPolicy(rough_margin=0.0).score(obs, cand, CUP)
     assert (lip_only > 0.5).all(), lip_only
-    now = AnalyticPolicy().score(obs, cand, CUP)
-    assert (now[:2] > 0.5).all() and now[2] == 0, now
+    wider = AnalyticPolicy(rough_margin=0.003).score(obs, cand, CUP)
+    assert (wider[:2] > 0.5).all() and wider[2] == 0, wider
