@@ -297,6 +297,24 @@ def _lying_bottle(r: float = 0.04, h: float = 0.12) -> trimesh.Trimesh:
     return m
 
 
+def _sensed_bottle(seed: int, spots) -> tuple:
+    """The lying bottle seen by a Carmine (noise ``seed``), candidates at the observed
+    points nearest ``spots``, and the true seal of the same cups cast along their approach
+    onto the exact meshes."""
+    bottle = _lying_bottle()
+    ground = box([0.4, 0.4, 0.01], [0, 0, -0.005])
+    exact = raycast_view({1: bottle, 2: ground}, [0.0, -0.15, 0.75], [0, 0, 0], 320, 240, 570.34)
+    obs = observation_from_view(_sense(exact, seed), voxel=0.0, sensor=CARMINE)
+    idx = [int(np.argmin(np.linalg.norm(obs.points - p, axis=1))) for p in spots]
+    cand = poses(obs, np.array(idx), CUP.radius)
+    g = cand.grasps
+    a = g.rotation[:, :, 0]
+    true_geom = SceneGeometry({1: bottle, 2: ground})
+    hits = true_geom.cast(g.position - 0.03 * a, a)
+    on_truth = Grasps(g.object_id, g.position + (hits.t[:, None] - 0.03) * a, g.rotation)
+    return obs, cand, seal.simsuction_seal(true_geom, on_truth, CUP)
+
+
 @pytest.mark.parametrize("seed", [3, 4])
 def test_a_bottles_shoulder_rounded_off_by_the_estimate_is_no_grasp(seed):
     """Level-2 no seals (issue 17): grasps on a bottle's body within a lip radius of its
@@ -305,21 +323,9 @@ def test_a_bottles_shoulder_rounded_off_by_the_estimate_is_no_grasp(seed):
     noise allowance, passed them. The lip's hits depart from their quadric by more than
     the estimate's noise explains there (:data:`policy.policies.ROUGH_SIGMAS`): now they
     score 0, and the body away from the shoulder still seals."""
-    bottle = _lying_bottle()
-    ground = box([0.4, 0.4, 0.01], [0, 0, -0.005])
-    exact = raycast_view({1: bottle, 2: ground}, [0.0, -0.15, 0.75], [0, 0, 0], 320, 240, 570.34)
-    obs = observation_from_view(_sense(exact, seed), voxel=0.0, sensor=CARMINE)
     # on the body's top line: 8 cm and 6 cm from the crease, then 10 and 12 mm from it
     spots = [[-0.02, 0, 0.08], [0.0, 0, 0.08], [0.05, 0, 0.08], [0.048, 0, 0.08]]
-    idx = [int(np.argmin(np.linalg.norm(obs.points - p, axis=1))) for p in spots]
-    cand = poses(obs, np.array(idx), CUP.radius)
-    # the truth: the same cups cast along their approach onto the exact meshes
-    g = cand.grasps
-    a = g.rotation[:, :, 0]
-    true_geom = SceneGeometry({1: bottle, 2: ground})
-    hits = true_geom.cast(g.position - 0.03 * a, a)
-    on_truth = Grasps(g.object_id, g.position + (hits.t[:, None] - 0.03) * a, g.rotation)
-    truth = seal.simsuction_seal(true_geom, on_truth, CUP)
+    obs, cand, truth = _sensed_bottle(seed, spots)
     assert truth.ok.tolist() == [True, True, False, False], truth.max_strain
     before = AnalyticPolicy(rough_sigmas=np.inf).score(obs, cand, CUP)
     assert (before > 0.5).all(), before  # what the policy believed without the test
@@ -335,19 +341,9 @@ def test_a_shoulder_just_past_the_lip_is_judged_on_a_wider_ring(seed):
     (``rough_margin=0``, the default) it passes. Judged on a ring 3 mm wider
     (``rough_margin=0.003``) it scores 0, while the body 22 mm and more from the shoulder
     still seals."""
-    bottle = _lying_bottle()
-    ground = box([0.4, 0.4, 0.01], [0, 0, -0.005])
-    exact = raycast_view({1: bottle, 2: ground}, [0.0, -0.15, 0.75], [0, 0, 0], 320, 240, 570.34)
-    obs = observation_from_view(_sense(exact, seed), voxel=0.0, sensor=CARMINE)
     spots = [[0.0, 0, 0.08], [0.038, 0, 0.08], [0.046, 0, 0.08]]  # 60, 22, 14 mm off
-    idx = [int(np.argmin(np.linalg.norm(obs.points - p, axis=1))) for p in spots]
-    cand = poses(obs, np.array(idx), CUP.radius)
-    g = cand.grasps
-    a = g.rotation[:, :, 0]
-    true_geom = SceneGeometry({1: bottle, 2: ground})
-    hits = true_geom.cast(g.position - 0.03 * a, a)
-    on_truth = Grasps(g.object_id, g.position + (hits.t[:, None] - 0.03) * a, g.rotation)
-    assert seal.simsuction_seal(true_geom, on_truth, CUP).ok.tolist() == [True, True, False]
+    obs, cand, truth = _sensed_bottle(seed, spots)
+    assert truth.ok.tolist() == [True, True, False], truth.max_strain
     lip_only = AnalyticPolicy(rough_margin=0.0).score(obs, cand, CUP)
     assert (lip_only > 0.5).all(), lip_only
     wider = AnalyticPolicy(rough_margin=0.003).score(obs, cand, CUP)
