@@ -1,9 +1,12 @@
-"""What the seal goes through in one lift: the first attempt of a logged twin run, its grasp
-planned again on a fresh twin of the run (the state is the logged one only before the
-first attempt moves anything), executed by the loop's own sequence, with the suction
-joint's deformation and the contacts on the held object at every physics step.
+"""What the seal goes through in one lift: an attempt of a logged twin run, its grasp
+planned again on a fresh twin of the run, executed by the loop's own sequence, with the
+suction joint's deformation and the contacts on the held object at every physics step.
+For ``--attempt K`` > 0 the K attempts (and nudges) before it are executed again first from
+their logged plans, which brings the twin to the state the run had if its physics repeats
+(each re-executed outcome is printed beside the logged one as the check).
 
-    python benchmarks/lift_probe.py runs/.../level2/scene005.mcap [--retreat 0.008] [--every 10]
+    python benchmarks/lift_probe.py runs/.../level2/scene005.mcap [--attempt 2]
+        [--retreat 0.008] [--press 0.004] [--seal-stop on] [--every 10]
 
 Prints, from the seal forming to the peak strain: the joint's compression (along < 0) or
 pull along the approach (mm), its shear (mm), stretch and bend over what breaks them, the
@@ -15,13 +18,16 @@ from __future__ import annotations
 
 import argparse
 import warnings
+from dataclasses import replace
 
 import numpy as np
 
-from deploy.log.replay import logged_run, logged_workspace
+from calibration.result import calibration_from_data
+from deploy.log.replay import _re_execute, _split, logged_run, logged_workspace
 from deploy.log.trial_log import read_trials
-from deploy.pick import execute_pick, plan_first
-from deploy.planning.planner import CollisionScene, PlanConfig, make_planner
+from deploy.nudge import is_nudge
+from deploy.pick import NUDGE_SEGMENTS, execute_nudge, execute_pick, plan_first
+from deploy.planning.planner import CollisionScene, make_planner
 from deploy.robot.twin import SimFetch
 from sim.grasp import Grasps
 from sim.suction.cup import CupSpec
@@ -30,17 +36,38 @@ from sim.suction.cup import CupSpec
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("log")
-    ap.add_argument("--retreat", type=float, default=PlanConfig().retreat, help="m")
+    ap.add_argument("--retreat", type=float, default=None, help="m (default: the run's)")
+    ap.add_argument("--press", type=float, default=None, help="m (default: the run's)")
+    ap.add_argument("--seal-stop", choices=("on", "off"), default=None, help="default: the run's")
     ap.add_argument("--every", type=int, default=10, help="print every Nth step")
+    ap.add_argument("--attempt", type=int, default=0, help="the attempt's index in the log")
     a = ap.parse_args()
     warnings.filterwarnings("ignore")
     tf = read_trials(a.log)
     meta = tf.metadata
-    rec = tf.attempts[0]
+    if not 0 <= a.attempt < len(tf.attempts):
+        raise SystemExit(f"--attempt {a.attempt}: the log has attempts 0-{len(tf.attempts) - 1}")
+    rec = tf.attempts[a.attempt]
     cup = CupSpec(**meta["cup"])
     run = logged_run(meta, a.log)
-    twin = SimFetch(run.twin, cup, None)
-    planner = make_planner(logged_workspace(meta, a.log), cup, PlanConfig(retreat=a.retreat))
+    cal = run.camera_calibration
+    twin = SimFetch(run.twin, cup, None if cal is None else calibration_from_data(cal, a.log))
+    ws = logged_workspace(meta, a.log)
+    logged_planner = make_planner(ws, cup)
+    for before in tf.attempts[: a.attempt]:
+        if is_nudge(before.details):
+            segs = _split(before.planned, before.timings, NUDGE_SEGMENTS)
+            done = bool(segs) and execute_nudge(twin, segs, logged_planner)[1]
+            print(f"attempt {before.index}: nudge, again {'done' if done else 'not done'}")
+            continue
+        again = _re_execute(twin, logged_planner, before, run.pick)
+        print(f"attempt {before.index}: logged {before.reason!r}, again success={again}")
+    plan_cfg = run.pick.plan
+    if a.retreat is not None:
+        plan_cfg = replace(plan_cfg, retreat=a.retreat)
+    if a.press is not None:
+        plan_cfg = replace(plan_cfg, press=a.press)
+    planner = make_planner(ws, cup, plan_cfg)
     c = rec.chosen
     g = Grasps(
         [rec.candidate_objects[c]],
@@ -94,11 +121,18 @@ def main() -> None:
 
     twin._step = watched
     out = execute_pick(
-        twin, plan.segments, planner, run.pick.lift_check, twin, rec.object_id, run.pick.slip_strain
+        twin,
+        plan.segments,
+        planner,
+        run.pick.lift_check,
+        twin,
+        rec.object_id,
+        run.pick.slip_strain,
+        run.pick.seal_stop if a.seal_stop is None else a.seal_stop == "on",
     )
     tilt = np.degrees(np.arccos(-rec.candidate_rotations[c][2, 0]))
     print(
-        f"{a.log}: attempt 0 logged {rec.reason!r}; planned again with retreat {a.retreat} m: "
+        f"{a.log}: attempt {rec.index} logged {rec.reason!r}; planned again with press {plan_cfg.press} m, retreat {plan_cfg.retreat} m: "
         f"{out.reason!r}, peak strain {out.peak_strain}; object {twin.object_name(rec.object_id)}, "
         f"approach {tilt:.0f} deg from straight down"
     )

@@ -28,6 +28,7 @@ from deploy.nudge import NUDGE, NudgeConfig, is_nudge, nudge_targets, out_of_rea
 from deploy.planning.planner import CollisionScene, PickPlan, PlanConfig, Planner, make_planner
 from deploy.robot.workspace import Workspace
 from deploy.types import (
+    STOPPED,
     AttemptRecord,
     ExecResult,
     JointTrajectory,
@@ -80,6 +81,11 @@ class PickConfig:
     #: than it caught breaking ones. A seal loaded to its force or torque limit strains
     #: 0.67 or 0.72 (``sim.suction.dynamics``): past that the capped drive gives way
     slip_strain: float | None = 0.95
+    #: the approach stops where the vacuum seals, as a gripper with a vacuum sensor's
+    #: guarded move does, instead of pressing on to the planned contact (``press`` m past
+    #: the observed surface): the press pushed the object into its neighbours and sheared
+    #: the seal before the lift began (docs/deploy.md, issue 17, tenth session)
+    seal_stop: bool = True
     layer: LayerConfig = field(default_factory=lambda: LayerConfig(min_score=0.2))
     #: where no grasp of ``layer`` can be planned: more candidates, a tighter safety margin
     fallback_layer: LayerConfig | None = field(
@@ -850,7 +856,14 @@ def attempt(
     t_start = robot.now()
     t = time.perf_counter()
     outcome = execute_pick(
-        robot, plan.segments, planner, cfg.lift_check, oracle, oid, cfg.slip_strain
+        robot,
+        plan.segments,
+        planner,
+        cfg.lift_check,
+        oracle,
+        oid,
+        cfg.slip_strain,
+        cfg.seal_stop,
     )
     timings["execute"] = time.perf_counter() - t
     if oracle is not None and outcome.reason == "no seal":  # twin-only: what the lip met
@@ -1272,20 +1285,26 @@ def execute_pick(
     oracle: TwinOracle | None = None,
     object_id: int = -1,
     slip_strain: float | None = None,
+    seal_stop: bool = False,
 ) -> PickOutcome:
     """The one execute sequence of a planned pick (the loop's and ``deploy replay
     --execute``'s): transit, vacuum on, approach, a moment for the vacuum to build up,
-    lift, check the seal (and with ``oracle`` that the object rose ``lift_check`` m),
-    carry to the drop point, release, and back home from wherever the arm stopped.
-    With ``slip_strain``, a seal that strains past it during the lift stops the lift: the
-    object goes back down to where it was grasped and is released there ("seal slipping:
-    set down")."""
+    retreat and lift, check the seal (and with ``oracle`` that the object rose
+    ``lift_check`` m), carry to the drop point, release, and back home from wherever the
+    arm stopped. With ``seal_stop``, the approach stops where the vacuum seals (the guarded
+    move of a suction gripper with a vacuum sensor) and the retreat starts there. With
+    ``slip_strain``, a seal that strains past it during the retreat or lift stops it: the
+    object goes back down to where the seal formed and is released there ("seal
+    slipping: set down")."""
     executed: list[JointTrajectory] = []
 
-    def run(name: str, until=None) -> ExecResult:
-        ex = robot.execute(segments[name], until)
+    def go(traj: JointTrajectory, until=None) -> ExecResult:
+        ex = robot.execute(traj, until)
         executed.append(ex.executed)
         return ex
+
+    def run(name: str, until=None) -> ExecResult:
+        return go(segments[name], until)
 
     peak = [None]
 
@@ -1302,20 +1321,33 @@ def execute_pick(
         return PickOutcome(executed, False, f"transit: {ex.reason}")
     success, reason = False, "ok"
     robot.set_vacuum(True)
-    ex = run("approach")
-    if not ex.completed:  # refused or stopped: say so, not "no seal"
+    ex = run("approach", robot.vacuum_sealed if seal_stop else None)
+    stopped_on_seal = not ex.completed and ex.reason == STOPPED and robot.vacuum_sealed()
+    if not ex.completed and not stopped_on_seal:  # refused or stopped: say so, not "no seal"
         robot.set_vacuum(False)
         executed.extend(back_out(robot, planner, segments))  # not left hiding the pile
         return PickOutcome(executed, False, f"approach: {ex.reason}")
     if not robot.vacuum_sealed():
         robot.wait(0.3)  # let the vacuum build up on the surface
     sealed = robot.vacuum_sealed()
+    q_seal = robot.joint_positions()  # where the cup sealed, or the approach's end
+    # pressing on past the seal pushed the object into its neighbours and sheared the
+    # bellows before the lift began (twin level 2, scene 1000, attempt 2: a red mug
+    # against the bin wall at a 59 degree approach, 2.2 mm of shear = strain 0.75 after
+    # the 6 mm press, set down at 0.95; approached 4 mm less far, it was picked)
+    retreat = (
+        planner.segment(q_seal, segments["retreat"].positions[-1], planner.cfg.pull_speed)
+        if stopped_on_seal
+        else segments["retreat"]
+    )
     start_z = None if oracle is None else oracle.object_z(object_id)
     # the vacuum stays on as the cup backs out, the lift watched either way: a seal may
     # still form as the pressed bellows relax (4 of level 1's 7 failed attempts at code
     # 4ae9bdf, cones: not sealed after the dwell, sealed on the way up; the lift then ran
     # unwatched and the object was dropped from its top as "no seal")
-    lift = run("lift", watch)
+    lift = go(retreat, watch)
+    if lift.completed:
+        lift = run("lift", watch)
     late = not sealed and (peak[0] is not None or robot.vacuum_sealed())
     sealed = sealed or late  # a seal held at some point
     if sealed and not lift.completed:
@@ -1323,12 +1355,12 @@ def execute_pick(
         # slip monitor stopped it, or the arm struck something on the way up (the place
         # move, planned from the lift's top, was then refused where the arm stood and the
         # object let go mid-air: twin level 2, 1 of 363 attempts at code cc648af)
-        down = planner.segment(robot.joint_positions(), segments["lift"].positions[0])
-        executed.append(robot.execute(down).executed)
+        go(planner.segment(robot.joint_positions(), q_seal))
         robot.set_vacuum(False)
         robot.wait(0.2)
-        if lift.reason.startswith("stopped by the monitor"):
-            run("lift")  # the cup, empty, straight back up out of the pile
+        if lift.reason.startswith(STOPPED):
+            if go(retreat).completed:  # the cup, empty, straight back up out of the pile
+                run("lift")
             reason = "seal slipping: set down"
         else:  # the way up is blocked: out the way it came in (back_out below)
             reason = f"lift: {lift.reason}; set down"

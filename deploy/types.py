@@ -108,6 +108,10 @@ class JointTrajectory:
         )
 
 
+#: the reason of an :meth:`Robot.execute` that its ``until`` monitor stopped
+STOPPED = "stopped by the monitor"
+
+
 def empty_trajectory(names) -> JointTrajectory:
     """A trajectory of no points over joints ``names`` (what a refused execute moved)."""
     z = np.zeros((0, len(names)))
@@ -147,7 +151,7 @@ class Robot(Protocol):
         """Follow ``traj``; refuse it before any motion when
         :func:`deploy.planning.limits.check_trajectory` does (the one check, from the state
         now). ``until``: polled while it runs; once it returns True the robot holds where
-        it is and the result is not completed (reason "stopped by the monitor")."""
+        it is and the result is not completed (reason :data:`STOPPED`)."""
         ...
 
     def head_positions(self) -> np.ndarray:

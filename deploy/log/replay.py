@@ -16,7 +16,7 @@ from policy.policies import get_policy
 from sim.errors import ConfigError, SimError
 from sim.suction.cup import CupSpec, load_cup
 
-SEGMENTS = ("transit", "approach", "lift", "place", "home")
+SEGMENTS = ("transit", "approach", "retreat", "lift", "place", "home")
 
 
 def _split(planned, timings: dict, names=SEGMENTS) -> dict:
@@ -28,6 +28,8 @@ def _split(planned, timings: dict, names=SEGMENTS) -> dict:
     tol = 1e-6  # s: the boundaries are sums of durations, the times a concatenation's
     for name in names:
         d = timings.get(f"seg_{name}")
+        if d is None and name == "retreat" and "seg_lift" in timings:
+            d = 0.0  # logs before 2026-12-25: the retreat was the lift's first part
         if d is None:
             return {}
         sel = (planned.times >= t0 - tol) & (planned.times <= t0 + d + tol)
@@ -191,12 +193,16 @@ def _re_execute(twin, planner, rec, pick_cfg) -> bool | None:
         oracle=twin,
         object_id=rec.object_id,
         slip_strain=pick_cfg.slip_strain,
+        seal_stop=pick_cfg.seal_stop,
     ).success
 
 
 #: pick and plan settings added after logs were first written whole, with the value that
 #: does what those runs did (a missing key would read today's default instead)
-LEGACY_PICK = {"buried_depth": None}  # no ordering by depth in the pile before 2026-12-24
+LEGACY_PICK = {
+    "buried_depth": None,  # no ordering by depth in the pile before 2026-12-24
+    "seal_stop": False,  # approaches pressed on to the planned contact before 2026-12-25
+}
 LEGACY_PLAN = {"carry_tilt": None}  # carries not bounded in the cup's turn before 2026-12-24
 LEGACY_TWIN = {"substeps": 1}  # one physics step per control step before 2026-12-24 (fifth)
 

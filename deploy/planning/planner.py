@@ -2,13 +2,13 @@
 time-optimal segments from ruckig, and collision checks of the arm against the observed
 cloud and the table.
 
-A pick is five segments, each a ruckig state-to-state trajectory (free ruckig has no
+A pick is six segments, each a ruckig state-to-state trajectory (free ruckig has no
 offline intermediate waypoints, so segments are chained at rest):
 transit to the pre-grasp (``pregrasp`` m back along the approach, ``pregrasp_near`` where
-that is out of reach), straight approach to the contact (pressing ``press`` m in), straight
-lift (``retreat`` m back along the approach, then ``lift`` m up, ``lift_low`` at the rim of
-the reach), transit to the drop point with
-the cup held as at the lift, and back home after the release. Straight segments are joint-interpolated between
+that is out of reach), straight approach to the contact (pressing ``press`` m in), the
+retreat (``retreat`` m straight back along the approach), straight lift (``lift`` m up,
+``lift_low`` at the rim of the reach), transit to the drop point with the cup held as at
+the lift, and back home after the release. Straight segments are joint-interpolated between
 IK solutions seeded one from the other; the tip's deviation from the line is checked and
 the segment subdivided where it exceeds ``line_tol``.
 """
@@ -231,7 +231,7 @@ def held_volume(points: np.ndarray, step: float = 0.015, pad: float = 0.01) -> n
 
 @dataclass
 class PickPlan:
-    segments: dict[str, JointTrajectory]  #: transit, approach, lift, place, home
+    segments: dict[str, JointTrajectory]  #: transit, approach, retreat, lift, place, home
     key_q: dict[str, np.ndarray]
     seconds: float
     ik_seconds: float = 0.0  #: in IK, raise and straight segments included
@@ -564,7 +564,7 @@ class Planner:
         drop: np.ndarray,
         held: np.ndarray | None = None,
     ) -> PickPlan | PlanFailure:
-        """The five segments of one pick, or why it cannot be planned. ``scene``: the observed
+        """The six segments of one pick, or why it cannot be planned. ``scene``: the observed
         cloud for collision checks; ``target``: the instance id being picked (its points do
         not count against the approach, lift and place); ``held``: the target's observed
         points (world frame, before the pick), carried with the cup and checked against
@@ -688,13 +688,19 @@ class Planner:
             return PlanFailure("drop point unreachable", time.perf_counter() - t0)
         p_top = self.kin.fk(lift[-1])[:3, 3]
 
+        q_c = approach[-1]
         segs = {
             "transit": None,
             "approach": self.chain([q_pre, *approach], cfg.slow),
+            # its own segment so that an approach stopped where the seal formed (before
+            # the contact) backs out to where the lift starts (deploy.pick.execute_pick)
+            "retreat": self.chain([q_c, *back], cfg.pull_speed) if back else self.segment(q_c, q_c),
             "lift": JointTrajectory.concat(
                 [
-                    self.chain([approach[-1], *back, *pull], cfg.pull_speed),
-                    self.chain([(pull or back or approach)[-1], *lift], cfg.slow),
+                    self.chain([q_back, *pull], cfg.pull_speed)
+                    if pull
+                    else self.segment(q_back, q_back),
+                    self.chain([(pull or [q_back])[-1], *lift], cfg.slow),
                 ]
             ),
             "place": None,
@@ -717,6 +723,7 @@ class Planner:
             return PlanFailure(f"transit: {why}", time.perf_counter() - t0)
         for name, excl, skip in (
             ("approach", (target, near), True),
+            ("retreat", (target, near), True),
             ("lift", (target, near), True),
         ):
             why = self.collides(segs[name], scene, skip, *excl)

@@ -40,6 +40,7 @@ from deploy.robot.fetch_model import (
 )
 from deploy.robot.workspace import Workspace
 from deploy.types import (
+    STOPPED,
     ExecResult,
     JointTrajectory,
     RobotObservation,
@@ -561,7 +562,7 @@ class SimFetch:
                 j.set_drive_velocity_target(vk)
             self._step()
             if until is not None and until():
-                completed, reason = False, "stopped by the monitor"
+                completed, reason = False, STOPPED
             tol = self.cfg.path_tolerance
             if tol is not None:
                 off = np.abs(self.joint_positions() - q_all[k])

@@ -34,6 +34,7 @@ from deploy.robot.description import RobotDescription, load_description
 from deploy.robot.workspace import Workspace, load_workspace
 from deploy.ros import messages as rm
 from deploy.types import (
+    STOPPED,
     ExecResult,
     JointTrajectory,
     RobotObservation,
@@ -685,7 +686,7 @@ class Ros2Fetch:
         wall_deadline = time.monotonic() + 10 * allowed  # a twin 10x slower than real time
         while not done.wait(0.02):
             if until is not None and until():
-                return "stopped by the monitor"
+                return STOPPED
             with self._lock:
                 stamp, seen = self._js_stamp, self._js_wall
             now = time.monotonic()

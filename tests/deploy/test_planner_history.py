@@ -83,11 +83,12 @@ def test_straight_segments_hold_the_slow_torso_and_vias_keep_the_branch(targets,
         if not (isinstance(a, PickPlan) and isinstance(b, PickPlan)):
             continue
         n += 1
-        for name in ("approach", "lift"):
+        straight = ("approach", "retreat", "lift")
+        for name in straight:
             torso = a.segments[name].positions[:, 0]
             assert np.ptp(torso) < 1e-6, (name, np.ptp(torso))
-        held += a.segments["approach"].duration + a.segments["lift"].duration
-        moved += b.segments["approach"].duration + b.segments["lift"].duration
+        held += sum(a.segments[name].duration for name in straight)
+        moved += sum(b.segments[name].duration for name in straight)
         # the transit's last leg, via -> pre-grasp (chained at rest), stays on one branch
         tr = a.segments["transit"]
         rest = np.nonzero(np.linalg.norm(tr.velocities, axis=1) < 1e-9)[0]

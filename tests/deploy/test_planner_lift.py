@@ -27,7 +27,7 @@ def test_a_lift_out_of_reach_straight_up_backs_out_along_the_approach(monkeypatc
     p, rot, a = _grasp()
     plan = planner.plan_pick(home, home, p, rot, None, None, drop)
     assert isinstance(plan, PickPlan), plan
-    lift = plan.segments["lift"].positions
+    lift = np.concatenate([plan.segments["retreat"].positions, plan.segments["lift"].positions])
     start, end = (planner.kin.fk(q)[:3, 3] for q in (lift[0], lift[-1]))
     d = end - start
     # on the approach's own line (the retreat and the lift both back out along it) ...

@@ -569,8 +569,9 @@ def test_vacuum_seals_on_an_object_and_lets_go(node, robot):
     while not robot.vacuum_sealed() and time.monotonic() < deadline:
         time.sleep(0.05)
     assert robot.vacuum_sealed(), "no seal with the cup pressed on the object's top"
-    res = robot.execute(plan.segments["lift"])
-    assert res.completed, res.reason
+    for name in ("retreat", "lift"):
+        res = robot.execute(plan.segments[name])
+        assert res.completed, (name, res.reason)
     time.sleep(0.3)
     assert robot.vacuum_sealed()  # the object hangs on the cup
     robot.set_vacuum(False)

@@ -181,7 +181,7 @@ def test_a_lift_held_back_on_the_way_up_sets_the_object_down():
 
     def struck_on_the_lift(traj, until=None):
         motions[0] += 1
-        if motions[0] != 3:  # transit, approach, then the lift
+        if motions[0] != 4:  # transit, approach, retreat, then the lift
             return execute(traj, until)
         steps = [0]
 
@@ -651,7 +651,10 @@ def test_a_tilted_grasp_backs_out_along_its_approach_before_it_rises():
         )
         assert plan is not None, why
         if retreat:
-            tips = [tw.kinematics.fk(q)[:3, 3] for q in plan.segments["lift"].positions]
+            backed = np.concatenate(
+                [plan.segments["retreat"].positions, plan.segments["lift"].positions]
+            )
+            tips = [tw.kinematics.fk(q)[:3, 3] for q in backed]
             contact = tw.kinematics.fk(plan.key_q["contact"])[:3, 3]
             early = np.array([t - contact for t in tips if np.linalg.norm(t - contact) < 0.007])
             # back along -a: offsets parallel to the approach (0.3 mm here; straight up: 2.3 mm)
@@ -662,6 +665,52 @@ def test_a_tilted_grasp_backs_out_along_its_approach_before_it_rises():
         peak[retreat] = out.peak_strain
         tw.close()
     assert max(peak.values()) < 0.2 and peak[0.008] <= peak[0.0] + 0.01, peak
+
+
+@pytest.mark.parametrize("seal_stop", [True, False])
+def test_the_approach_stops_where_the_vacuum_seals(seal_stop):
+    """``seal_stop``: the approach stops where the vacuum seals, short of the planned
+    contact ``press`` m into the surface, and the retreat backs out from there; pressing
+    on (``seal_stop`` off) ends the approach at the planned contact. Both pick the box."""
+    from deploy.pick import execute_pick
+    from deploy.planning.planner import PlanConfig, make_planner
+    from deploy.robot.twin import CalibrationError, SimFetch, TwinConfig
+
+    tw = SimFetch(TwinConfig(num_objects=0, depth_model="ideal", calibration=CalibrationError()))
+    box = trimesh.creation.box((0.08, 0.08, 0.04))
+    box.apply_translation([0.05, 0.0, 0.02])
+    (bid,) = tw.add_parts([("box", box, True)])
+    g = Grasps([bid], [[0.05, 0.0, 0.04]], frame_from_approach(np.array([[0.0, 0.0, -1.0]])))
+    cfg = PlanConfig(press=0.006)
+    planner = make_planner(tw.workspace, tw.cup, cfg, tw.description)
+    plan, _, why = plan_first(
+        planner,
+        tw.joint_positions(),
+        tw.home,
+        g,
+        CollisionScene(np.zeros((0, 3))),
+        np.array(tw.cfg.drop_xyz),
+        5,
+    )
+    assert plan is not None, why
+    tip_z, execute = [], tw.execute
+
+    def after_each(traj, until=None):
+        ex = execute(traj, until)
+        tip_z.append(tw.tip_pose()[2, 3])
+        return ex
+
+    tw.execute = after_each
+    out = execute_pick(tw, plan.segments, planner, 0.05, tw, bid, None, seal_stop)
+    assert out.success, out.reason
+    _, approached, backed = tip_z[:3]  # after the transit, the approach, the retreat
+    if seal_stop:  # the lip stopped within the 4 mm the twin seals from, above the press
+        assert 0.04 - 0.001 < approached < 0.04 + 0.005, approached
+    else:  # pressed in (the arm's drives give a little against the bellows)
+        assert approached < 0.04 - 0.003, approached
+    # the retreat backs out to where the lift starts either way (then refused otherwise)
+    assert backed > approached + 0.001 and backed > 0.04, (approached, backed)
+    tw.close()
 
 
 def test_an_arm_that_strikes_something_stops_at_the_path_tolerance():
