@@ -70,7 +70,8 @@ def main() -> None:
     per_attempt = [sum(a.timings.get(s, 0.0) for s in stages) for a in res.attempts]
     sim_s = [
         sum(
-            a.timings.get(f"seg_{k}", 0.0) for k in ("transit", "approach", "retreat", "lift", "place", "home")
+            a.timings.get(f"seg_{k}", 0.0)
+            for k in ("transit", "approach", "retreat", "lift", "place", "home")
         )
         for a in res.attempts
     ]
