@@ -1322,7 +1322,7 @@ def execute_pick(
     success, reason = False, "ok"
     robot.set_vacuum(True)
     ex = run("approach", robot.vacuum_sealed if seal_stop else None)
-    stopped_on_seal = not ex.completed and ex.reason == STOPPED and robot.vacuum_sealed()
+    stopped_on_seal = not ex.completed and ex.reason.startswith(STOPPED) and robot.vacuum_sealed()
     if not ex.completed and not stopped_on_seal:  # refused or stopped: say so, not "no seal"
         robot.set_vacuum(False)
         executed.extend(back_out(robot, planner, segments))  # not left hiding the pile
