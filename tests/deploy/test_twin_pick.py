@@ -39,7 +39,7 @@ def test_unreachable_grasp_is_refused_and_the_next_best_is_planned(twin):
     )
     assert i == 1 and plan is not None
     assert "unreachable" in why[0]
-    assert set(plan.segments) == {"transit", "approach", "lift", "place", "home"}
+    assert set(plan.segments) == {"transit", "approach", "retreat", "lift", "place", "home"}
     # every segment is within the limits and starts where the previous one ended
     segs = list(plan.segments.values())
     for a, b in zip(segs[:-1], segs[1:], strict=True):
@@ -708,8 +708,10 @@ def test_the_approach_stops_where_the_vacuum_seals(seal_stop):
         assert 0.04 - 0.001 < approached < 0.04 + 0.005, approached
     else:  # pressed in (the arm's drives give a little against the bellows)
         assert approached < 0.04 - 0.003, approached
-    # the retreat backs out to where the lift starts either way (then refused otherwise)
-    assert backed > approached + 0.001 and backed > 0.04, (approached, backed)
+    # the retreat ends where the lift starts either way (the lift is refused otherwise):
+    # retreat m back from the planned contact, the lip off the surface (where the twin's
+    # seal formed the full 4 mm before the surface, that is about where it stopped)
+    assert 0.04 < backed < 0.04 - cfg.press + cfg.retreat + 0.001, (approached, backed)
     tw.close()
 
 
