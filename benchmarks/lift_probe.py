@@ -6,7 +6,7 @@ their logged plans, which brings the twin to the state the run had if its physic
 (each re-executed outcome is printed beside the logged one as the check).
 
     python benchmarks/lift_probe.py runs/.../level2/scene005.mcap [--attempt 2]
-        [--retreat 0.008] [--press 0.004] [--seal-stop on] [--lean 20] [--every 10]
+        [--retreat 0.008] [--press 0.004] [--seal-stop on] [--every 10]
 
 Prints, from the seal forming to the peak strain: the joint's compression (along < 0) or
 pull along the approach (mm), its shear (mm), stretch and bend over what breaks them, the
@@ -26,18 +26,9 @@ from calibration.result import calibration_from_data
 from deploy.log.replay import _re_execute, _split, logged_run, logged_workspace
 from deploy.log.trial_log import read_trials
 from deploy.nudge import is_nudge
-from deploy.pick import (
-    NUDGE_SEGMENTS,
-    execute_nudge,
-    execute_pick,
-    off_support,
-    perceive,
-    plan_first,
-    to_policy_observation,
-)
+from deploy.pick import NUDGE_SEGMENTS, execute_nudge, execute_pick, plan_first
 from deploy.planning.planner import CollisionScene, make_planner
 from deploy.robot.twin import SimFetch
-from sim.cloud import backproject
 from sim.grasp import Grasps
 from sim.suction.cup import CupSpec
 
@@ -48,7 +39,6 @@ def main() -> None:
     ap.add_argument("--retreat", type=float, default=None, help="m (default: the run's)")
     ap.add_argument("--press", type=float, default=None, help="m (default: the run's)")
     ap.add_argument("--seal-stop", choices=("on", "off"), default=None, help="default: the run's")
-    ap.add_argument("--lean", type=float, default=None, help="deg, 0: none (default: the run's)")
     ap.add_argument("--every", type=int, default=10, help="print every Nth step")
     ap.add_argument("--attempt", type=int, default=0, help="the attempt's index in the log")
     a = ap.parse_args()
@@ -77,17 +67,7 @@ def main() -> None:
         plan_cfg = replace(plan_cfg, retreat=a.retreat)
     if a.press is not None:
         plan_cfg = replace(plan_cfg, press=a.press)
-    if a.lean is not None:
-        plan_cfg = replace(plan_cfg, lift_lean=np.radians(a.lean) if a.lean > 0 else None)
     planner = make_planner(ws, cup, plan_cfg)
-    # the attempt's first view as the loop saw it, its points labelled by instance (the
-    # log keeps the cloud without labels): what the planner checks and leans the lift by
-    obs = rec.observation
-    obs.depth_model = meta.get("sensing", {}).get("depth_model", "ideal")
-    labels = rec.instances if rec.instances is not None else obs.seg
-    seen = perceive(obs, planner, ws.crop)
-    pts, valid = backproject(seen.workspace, obs.K, obs.cam_to_world)
-    pobs = to_policy_observation(obs, off_support(labels, pts, valid, ws), ws.crop, planner)
     c = rec.chosen
     g = Grasps(
         [rec.candidate_objects[c]],
@@ -99,7 +79,7 @@ def main() -> None:
         twin.joint_positions(),
         twin.home,
         g,
-        CollisionScene(pobs.points, pobs.instance),
+        CollisionScene(rec.cloud_points),
         np.array(twin.cfg.drop_xyz),
         5,
     )
@@ -152,7 +132,7 @@ def main() -> None:
     )
     tilt = np.degrees(np.arccos(-rec.candidate_rotations[c][2, 0]))
     print(
-        f"{a.log}: attempt {rec.index} logged {rec.reason!r}; planned again with press {plan_cfg.press} m, retreat {plan_cfg.retreat} m, lean {plan_cfg.lift_lean} rad: "
+        f"{a.log}: attempt {rec.index} logged {rec.reason!r}; planned again with press {plan_cfg.press} m, retreat {plan_cfg.retreat} m: "
         f"{out.reason!r}, peak strain {out.peak_strain}; object {twin.object_name(rec.object_id)}, "
         f"approach {tilt:.0f} deg from straight down"
     )

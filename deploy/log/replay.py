@@ -203,10 +203,7 @@ LEGACY_PICK = {
     "buried_depth": None,  # no ordering by depth in the pile before 2026-12-24
     "seal_stop": False,  # approaches pressed on to the planned contact before 2026-12-25
 }
-LEGACY_PLAN = {
-    "carry_tilt": None,  # carries not bounded in the cup's turn before 2026-12-24
-    "lift_lean": None,  # lifts straight up before 2026-12-25
-}
+LEGACY_PLAN = {"carry_tilt": None}  # carries not bounded in the cup's turn before 2026-12-24
 LEGACY_TWIN = {"substeps": 1}  # one physics step per control step before 2026-12-24 (fifth)
 
 

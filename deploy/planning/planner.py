@@ -52,10 +52,6 @@ class PlanConfig:
     #: the cup, so there the gain is small (peak strain 0.19 against 0.22 at 15 degrees)
     retreat: float = 0.008
     lift: float = 0.15  #: m straight up after sealing (after the retreat)
-    #: rad the lift leans from straight up, away from the surface observed beside the
-    #: grasp within ``lean_radius`` m (:meth:`Planner.lift_directions`); None: straight up
-    lift_lean: float | None = 0.35
-    lean_radius: float = 0.06
     #: m of the lift (and the retreat before it) run at ``pull_speed``: where an object in a
     #: pile is pulled free and the seal strains most. Once the torso stopped moving on
     #: straight segments (``hold_torso``) the lift rose 4x faster and a seal passed from
@@ -274,7 +270,6 @@ class Planner:
         self._good: list[np.ndarray] = []
         self._ik_s = self._ruckig_s = 0.0  # time spent in IK and in ruckig, for PickPlan
         self._home = np.asarray(workspace.home, float) if workspace.home else None
-        self._bin_walls = bin_wall_points(workspace.bin) if workspace.bin else None
         self._hubs: list[np.ndarray] | None = None  # solved on first use, from the config only
         names = list(limits.names)
         self._torso = names.index("torso_lift_joint") if "torso_lift_joint" in names else None
@@ -611,50 +606,6 @@ class Planner:
         first_failure.seconds = time.perf_counter() - t0
         return first_failure
 
-    def lift_directions(self, scene: CollisionScene | None, target, p) -> list[np.ndarray]:
-        """Unit directions the lift may rise along, in turn: leaning :attr:`PlanConfig.
-        lift_lean` away from what stands beside the object where more stands on one side
-        than the other, then straight up. Beside: within :attr:`PlanConfig.lean_radius`
-        (horizontally) of the target's observed points, not below them, the other
-        instances' observed points and the bin's walls (:attr:`Workspace.bin`, as points
-        every centimetre, since the pile hides their lower part from the camera).
-
-        An object lifted straight up beside the bin's wall or a neighbour is dragged along
-        it: the wall's push grew from 1 to 9 N over a 3 cm rise and bent a 0.21 kg mug's
-        seal to the slip threshold (twin level 2, scene 1004, attempt 0, a 49 degree
-        approach), and a 35 g bottle's stretch rose to 0.95 against the wall and a
-        neighbour (scene 1007, attempt 7)."""
-        up = np.array([0.0, 0.0, 1.0])
-        lean, r_side = self.cfg.lift_lean, self.cfg.lean_radius
-        if lean is None or scene is None or target is None or not len(scene.points):
-            return [up]
-        mine = scene.instance == target
-        obj = scene.points[mine] if mine.any() else np.asarray(p, float)[None]
-        lo = obj[:, :2].min(0) - r_side
-        hi = obj[:, :2].max(0) + r_side
-        others = scene.points[~mine]
-        others = others[np.all((others[:, :2] > lo) & (others[:, :2] < hi), axis=1)]
-        others = others[others[:, 2] > obj[:, 2].min() - 0.01, :2]
-        if self._bin_walls is not None:
-            w = self._bin_walls
-            others = np.concatenate([others, w[np.all((w > lo) & (w < hi), axis=1)]])
-        if not len(others):
-            return [up]
-        d, k = cKDTree(obj[:, :2]).query(others, distance_upper_bound=r_side)
-        near = np.isfinite(d) & (d > 1e-4)
-        if not near.any():
-            return [up]
-        # each point beside pushes away from the object point nearest it, the nearer the
-        # harder: a wall on one side leans the lift off it, neighbours all round cancel out
-        away = obj[k[near], :2] - others[near]
-        w = (r_side - d[near]) / r_side
-        push = (away / d[near, None] * w[:, None]).sum(0) / w.sum()
-        if np.linalg.norm(push) < 0.3:  # hemmed in about evenly: no side to lean to
-            return [up]
-        h = push / np.linalg.norm(push)
-        rise = np.array([h[0] * np.sin(lean), h[1] * np.sin(lean), np.cos(lean)])
-        return [rise, up]
-
     def _lift_along_approach(self, q_back, p_back, a):
         """(pull, lift) back out along the approach axis, for a grasp whose straight-up lift
         is out of reach: at the rim of the reach a tilted grasp's vertical line can leave
@@ -709,22 +660,16 @@ class Planner:
                     "retreat along the approach unreachable", time.perf_counter() - t0
                 )
         q_back = back[-1] if back else approach[-1]
-        # the pull (the lift's first ``pull`` m, at ``pull_speed``), then the rest: leaning
-        # away from what stands beside the object where there is a side to lean to
-        # (:meth:`lift_lean`), else straight up
-        lift, pull = None, None
-        for rise in self.lift_directions(scene, target, p):
-            p_pull = p_back + cfg.pull * rise
-            pull = self.straight(q_back, p_back, p_pull, a) if cfg.pull > 0 else []
-            if pull is None:
-                continue
+        # the pull (the lift's first ``pull`` m, at ``pull_speed``), then the rest
+        p_pull = p_back + np.array([0.0, 0.0, cfg.pull])
+        pull = self.straight(q_back, p_back, p_pull, a) if cfg.pull > 0 else []
+        lift = None
+        if pull is not None:
             q_pull = pull[-1] if pull else q_back
             for up in (cfg.lift, cfg.lift_low):
-                lift = self.straight(q_pull, p_pull, p_back + up / rise[2] * rise, a)
+                lift = self.straight(q_pull, p_pull, p_back + np.array([0.0, 0.0, up]), a)
                 if lift is not None:
                     break
-            if lift is not None:
-                break
         if lift is None:
             pull, lift = self._lift_along_approach(q_back, p_back, a)
         if lift is None:
@@ -900,22 +845,6 @@ class Planner:
         plan = PickPlan(segs, key, time.perf_counter() - t0)
         plan.ik_seconds, plan.ruckig_seconds = self._ik_s - ik0, self._ruckig_s - rk0
         return plan
-
-
-def bin_wall_points(spec: tuple[float, ...], step: float = 0.01) -> np.ndarray:
-    """(N, 2) points every ``step`` m along the inner faces of the bin's walls
-    (:attr:`Workspace.bin`: centre x, y, inner size x, y, ...), table frame."""
-    cx, cy, sx, sy = spec[:4]
-    xs = np.arange(cx - sx / 2, cx + sx / 2 + step / 2, step)
-    ys = np.arange(cy - sy / 2, cy + sy / 2 + step / 2, step)
-    return np.concatenate(
-        [
-            np.c_[xs, np.full_like(xs, cy - sy / 2)],
-            np.c_[xs, np.full_like(xs, cy + sy / 2)],
-            np.c_[np.full_like(ys, cx - sx / 2), ys],
-            np.c_[np.full_like(ys, cx + sx / 2), ys],
-        ]
-    )
 
 
 def make_planner(
