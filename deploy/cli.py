@@ -232,7 +232,7 @@ def run_picks(
     checkpoint: str | None = None,
     views: str = "fallback",
     slip_strain: float = 0.95,
-    seal_stop: bool = True,
+    seal_stop: bool = False,
     nudges: int = NudgeConfig.in_a_row,
     substeps: int | None = None,
 ) -> dict:
@@ -538,8 +538,8 @@ _SLIP_HELP = (
     "breaks it during the lift (0: never; robots without a strain reading never do)."
 )
 _SEAL_STOP_HELP = (
-    "Stop the approach where the vacuum seals (a guarded move) and back out from there; "
-    "--no-seal-stop presses on to the planned contact."
+    "Stop the approach where the vacuum seals (a guarded move) and back out from there "
+    "(default: press on to the planned contact)."
 )
 _SUBSTEPS_HELP = (
     "Twin only: physics steps per 1/240 s control step (default: the twin's, "
@@ -613,7 +613,7 @@ def _pick_cli(name: str, search: bool, prompt_option, doc: str) -> None:
         calibration: str = typer.Option(None, help=_CALIBRATION_HELP),
         views: str = typer.Option("fallback", help=_VIEWS_HELP),
         slip_strain: float = typer.Option(0.95, min=0.0, max=1.0, help=_SLIP_HELP),
-        seal_stop: bool = typer.Option(True, help=_SEAL_STOP_HELP),
+        seal_stop: bool = typer.Option(False, help=_SEAL_STOP_HELP),
         nudges: int = typer.Option(NudgeConfig.in_a_row, min=0, help=_NUDGES_HELP),
         substeps: int = typer.Option(None, min=1, help=_SUBSTEPS_HELP),
         as_json: bool = typer.Option(False, "--json", help="Print one JSON object on stdout."),

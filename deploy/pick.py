@@ -83,9 +83,11 @@ class PickConfig:
     slip_strain: float | None = 0.95
     #: the approach stops where the vacuum seals, as a gripper with a vacuum sensor's
     #: guarded move does, instead of pressing on to the planned contact (``press`` m past
-    #: the observed surface): the press pushed the object into its neighbours and sheared
-    #: the seal before the lift began (docs/deploy.md, issue 17, tenth session)
-    seal_stop: bool = True
+    #: the observed surface). Off by default: in the twin it picked fewer (level 2, bins
+    #: 1000, 1001, 1004, 1005, 1007: 176 / 203 attempts and 176 / 200 objects, against
+    #: 185 / 206 and 185 / 200 pressing on; docs/deploy.md, issue 17, tenth session),
+    #: though it rescued the one pressed-in shear it was made for
+    seal_stop: bool = False
     layer: LayerConfig = field(default_factory=lambda: LayerConfig(min_score=0.2))
     #: where no grasp of ``layer`` can be planned: more candidates, a tighter safety margin
     fallback_layer: LayerConfig | None = field(
