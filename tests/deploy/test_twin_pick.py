@@ -617,39 +617,46 @@ def test_objects_seen_without_a_grasp_say_which_stage_dropped_them(twin):
     assert all("below the minimum score" in res.left[o] for o in seen), res.left
 
 
+def _a_box_planned(approach: np.ndarray, cfg):
+    """A free 8 x 8 x 4 cm box alone on the twin's table and a pick of its top's centre
+    along ``approach`` (1, 3) planned with ``cfg``: (twin, box id, planner, plan)."""
+    from deploy.planning.planner import make_planner
+    from deploy.robot.twin import CalibrationError, SimFetch, TwinConfig
+
+    tw = SimFetch(TwinConfig(num_objects=0, depth_model="ideal", calibration=CalibrationError()))
+    box = trimesh.creation.box((0.08, 0.08, 0.04))
+    box.apply_translation([0.05, 0.0, 0.02])
+    (bid,) = tw.add_parts([("box", box, True)])
+    g = Grasps([bid], [[0.05, 0.0, 0.04]], frame_from_approach(approach))
+    planner = make_planner(tw.workspace, tw.cup, cfg, tw.description)
+    plan, _, why = plan_first(
+        planner,
+        tw.joint_positions(),
+        tw.home,
+        g,
+        CollisionScene(np.zeros((0, 3))),
+        np.array(tw.cfg.drop_xyz),
+        5,
+    )
+    assert plan is not None, why
+    return tw, bid, planner, plan
+
+
 def test_a_tilted_grasp_backs_out_along_its_approach_before_it_rises():
     """The lift starts with a retreat along the approach (``PlanConfig.retreat``): rising
     straight up from a tilted, pressed cup shears the bellows by the rise times the
     tilt's sine before the object moves. The same 15-degree grasp on a free box, planned
-    both ways: the lift's first part runs back along the approach line. With bellows as
+    both ways: the retreat runs back along the approach line. With bellows as
     stiff pressed as pulled the retreat also lowered the seal's peak strain (0.19 against
     0.22); since they give way when pressed (``LiftConfig.press_stiffness``) a free box
     strains little either way (0.13), and the retreat must not make it worse."""
     from deploy.pick import execute_pick
-    from deploy.planning.planner import PlanConfig, make_planner
-    from deploy.robot.twin import CalibrationError, SimFetch, TwinConfig
+    from deploy.planning.planner import PlanConfig
 
     peak = {}
+    a = np.array([[np.sin(np.radians(15)), 0.0, -np.cos(np.radians(15))]])
     for retreat in (0.0, 0.008):
-        tw = SimFetch(
-            TwinConfig(num_objects=0, depth_model="ideal", calibration=CalibrationError())
-        )
-        box = trimesh.creation.box((0.08, 0.08, 0.04))
-        box.apply_translation([0.05, 0.0, 0.02])
-        (bid,) = tw.add_parts([("box", box, True)])
-        a = np.array([[np.sin(np.radians(15)), 0.0, -np.cos(np.radians(15))]])
-        g = Grasps([bid], [[0.05, 0.0, 0.04]], frame_from_approach(a))
-        planner = make_planner(tw.workspace, tw.cup, PlanConfig(retreat=retreat), tw.description)
-        plan, _, why = plan_first(
-            planner,
-            tw.joint_positions(),
-            tw.home,
-            g,
-            CollisionScene(np.zeros((0, 3))),
-            np.array(tw.cfg.drop_xyz),
-            5,
-        )
-        assert plan is not None, why
+        tw, bid, planner, plan = _a_box_planned(a, PlanConfig(retreat=retreat))
         if retreat:
             backed = np.concatenate(
                 [plan.segments["retreat"].positions, plan.segments["lift"].positions]
@@ -673,26 +680,10 @@ def test_the_approach_stops_where_the_vacuum_seals(seal_stop):
     contact ``press`` m into the surface, and the retreat backs out from there; pressing
     on (``seal_stop`` off) ends the approach at the planned contact. Both pick the box."""
     from deploy.pick import execute_pick
-    from deploy.planning.planner import PlanConfig, make_planner
-    from deploy.robot.twin import CalibrationError, SimFetch, TwinConfig
+    from deploy.planning.planner import PlanConfig
 
-    tw = SimFetch(TwinConfig(num_objects=0, depth_model="ideal", calibration=CalibrationError()))
-    box = trimesh.creation.box((0.08, 0.08, 0.04))
-    box.apply_translation([0.05, 0.0, 0.02])
-    (bid,) = tw.add_parts([("box", box, True)])
-    g = Grasps([bid], [[0.05, 0.0, 0.04]], frame_from_approach(np.array([[0.0, 0.0, -1.0]])))
     cfg = PlanConfig(press=0.006)
-    planner = make_planner(tw.workspace, tw.cup, cfg, tw.description)
-    plan, _, why = plan_first(
-        planner,
-        tw.joint_positions(),
-        tw.home,
-        g,
-        CollisionScene(np.zeros((0, 3))),
-        np.array(tw.cfg.drop_xyz),
-        5,
-    )
-    assert plan is not None, why
+    tw, bid, planner, plan = _a_box_planned(np.array([[0.0, 0.0, -1.0]]), cfg)
     tip_z, execute = [], tw.execute
 
     def after_each(traj, until=None):
