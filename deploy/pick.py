@@ -83,10 +83,10 @@ class PickConfig:
     slip_strain: float | None = 0.95
     #: the approach stops where the vacuum seals, as a gripper with a vacuum sensor's
     #: guarded move does, instead of pressing on to the planned contact (``press`` m past
-    #: the observed surface). Off by default: in the twin it picked fewer (level 2, bins
-    #: 1000, 1001, 1004, 1005, 1007: 176 / 203 attempts and 176 / 200 objects, against
-    #: 185 / 206 and 185 / 200 pressing on; docs/deploy.md, issue 17, tenth session),
-    #: though it rescued the one pressed-in shear it was made for
+    #: the observed surface). Off by default: in the twin it picked no more (level 2,
+    #: bins 1000-1009: 361 / 409 attempts and 361 / 399 objects, against 369 / 412 and
+    #: 369 / 399 pressing on; docs/deploy.md, issue 17, tenth session), though it
+    #: rescued the one pressed-in shear it was made for
     seal_stop: bool = False
     layer: LayerConfig = field(default_factory=lambda: LayerConfig(min_score=0.2))
     #: where no grasp of ``layer`` can be planned: more candidates, a tighter safety margin
