@@ -23,8 +23,8 @@ from dataclasses import replace
 import numpy as np
 
 from calibration.result import calibration_from_data
-from deploy.log.replay import _re_execute, _split, logged_run, logged_workspace
-from deploy.log.trial_log import read_trials
+from deploy.log.replay import _re_execute, _re_look, logged_run, logged_workspace
+from deploy.log.trial_log import as_logged, read_trials, split_segments
 from deploy.nudge import is_nudge
 from deploy.pick import NUDGE_SEGMENTS, execute_nudge, execute_pick, plan_first
 from deploy.planning.planner import CollisionScene, make_planner
@@ -55,13 +55,15 @@ def main() -> None:
     ws = logged_workspace(meta, a.log)
     logged_planner = make_planner(ws, cup)
     for before in tf.attempts[: a.attempt]:
+        _re_look(twin, logged_planner, before, run.pick.views)
         if is_nudge(before.details):
-            segs = _split(before.planned, before.timings, NUDGE_SEGMENTS)
+            segs = split_segments(before.planned, before.timings, NUDGE_SEGMENTS)
             done = bool(segs) and execute_nudge(twin, segs, logged_planner)[1]
             print(f"attempt {before.index}: nudge, again {'done' if done else 'not done'}")
             continue
         again = _re_execute(twin, logged_planner, before, run.pick)
         print(f"attempt {before.index}: logged {before.reason!r}, again success={again}")
+    _re_look(twin, logged_planner, rec, run.pick.views)  # the attempt's own further views
     plan_cfg = run.pick.plan
     if a.retreat is not None:
         plan_cfg = replace(plan_cfg, retreat=a.retreat)
@@ -122,7 +124,7 @@ def main() -> None:
     twin._step = watched
     out = execute_pick(
         twin,
-        plan.segments,
+        as_logged(plan.segments),  # as the loop executes a plan
         planner,
         run.pick.lift_check,
         twin,

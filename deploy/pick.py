@@ -24,6 +24,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from deploy.log.trial_log import as_logged
 from deploy.nudge import NUDGE, NudgeConfig, is_nudge, nudge_targets, out_of_reach, pushes
 from deploy.planning.planner import CollisionScene, PickPlan, PlanConfig, Planner, make_planner
 from deploy.robot.workspace import Workspace
@@ -859,7 +860,7 @@ def attempt(
     t = time.perf_counter()
     outcome = execute_pick(
         robot,
-        plan.segments,
+        as_logged(plan.segments),  # the plan as the log keeps it: replays move the same
         planner,
         cfg.lift_check,
         oracle,
@@ -962,7 +963,7 @@ def nudge(
     memory.nudged += [push.centre.copy(), push.end.copy()]
     oid = _credit(oracle, looks, push.target)
     t = time.perf_counter()
-    executed, completed, reason = execute_nudge(robot, plan.segments, planner)
+    executed, completed, reason = execute_nudge(robot, as_logged(plan.segments), planner)
     timings["execute"] = time.perf_counter() - t
     for name, seg in plan.segments.items():
         timings[f"seg_{name}"] = seg.duration

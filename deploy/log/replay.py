@@ -10,41 +10,11 @@ import json
 
 import numpy as np
 
-from deploy.log.trial_log import TrialLogError, read_trials
+from deploy.log.trial_log import TrialLogError, read_trials, split_segments
 from deploy.nudge import is_nudge
 from policy.policies import get_policy
 from sim.errors import ConfigError, SimError
 from sim.suction.cup import CupSpec, load_cup
-
-SEGMENTS = ("transit", "approach", "retreat", "lift", "place", "home")
-
-
-def _split(planned, timings: dict, names=SEGMENTS) -> dict:
-    """The planned trajectory cut back into its segments ``names`` (durations logged in
-    timings)."""
-    from deploy.types import JointTrajectory
-
-    out, t0 = {}, 0.0
-    tol = 1e-6  # s: the boundaries are sums of durations, the times a concatenation's
-    for name in names:
-        d = timings.get(f"seg_{name}")
-        if d is None and name == "retreat" and "seg_lift" in timings:
-            d = 0.0  # logs before 2026-12-25: the retreat was the lift's first part
-        if d is None:
-            return {}
-        sel = (planned.times >= t0 - tol) & (planned.times <= t0 + d + tol)
-        # the chained sample at the boundary starts the segment at 0 exactly (a rounding
-        # of -3e-11 s made the twin refuse every re-executed approach)
-        times = np.maximum(planned.times[sel] - t0, 0.0)
-        out[name] = JointTrajectory(
-            planned.joint_names,
-            times,
-            planned.positions[sel],
-            planned.velocities[sel],
-            planned.accelerations[sel],
-        )
-        t0 += d
-    return out
 
 
 def replay_log(path, execute: bool = False, top: int = 5) -> dict:
@@ -141,12 +111,14 @@ def replay_log(path, execute: bool = False, top: int = 5) -> dict:
             row["compared"] = int(min(top, max(len(grasps), len(rec.candidate_positions))))
         if not rec.success and rec.chosen >= 0:
             memory.failures.append((rec.candidate_positions[rec.chosen].copy(), rec.object_id))
+        if twin is not None:
+            _re_look(twin, planner, rec, pick_cfg.views)
         if is_nudge(rec.details):  # a push of the pile: executed again, never scored
             row["action"] = "nudge"
             if twin is not None:
                 from deploy.pick import NUDGE_SEGMENTS, execute_nudge
 
-                segs = _split(rec.planned, rec.timings, NUDGE_SEGMENTS)
+                segs = split_segments(rec.planned, rec.timings, NUDGE_SEGMENTS)
                 row["replayed_nudge"] = bool(segs) and execute_nudge(twin, segs, planner)[1]
         elif twin is not None and rec.planned is not None:
             row["replayed_success"] = _re_execute(twin, planner, rec, pick_cfg)
@@ -176,13 +148,36 @@ def same_top(objs_a, pos_a, objs_b, pos_b, top: int, atol: float = 1e-4) -> bool
     )
 
 
+def _re_look(twin, planner, rec, views) -> None:
+    """The head and arm moves of the attempt's further views, made again on the twin by
+    the loop's own functions (nothing is rendered): they step the physics, and a pile
+    left to settle for fewer steps than in the run is no longer the run's. The views
+    from the rest pose were taken if any view was logged; those from the ``aside`` pose
+    if a logged view's arm stood elsewhere than the first view's. A view whose frame the
+    loop could not use is not logged; if all were such, their moves are not made again."""
+    if not rec.views:
+        return
+    from deploy.pick import aside_looks, extra_looks
+
+    def nothing(prompt=None):
+        return None
+
+    arm0 = np.asarray(rec.observation.joint_positions, float)
+    extra_looks(twin, nothing, views, {})
+    if any(
+        np.abs(np.asarray(v.observation.joint_positions, float) - arm0).max() > 1e-3
+        for v in rec.views
+    ):
+        aside_looks(twin, planner, nothing, views, {})
+
+
 def _re_execute(twin, planner, rec, pick_cfg) -> bool | None:
     """The logged plan executed again on a fresh twin of the run, by the loop's own
     sequence (:func:`deploy.pick.execute_pick`) and the run's lift check and slip
     threshold (logs before slip detection read the default)."""
     from deploy.pick import execute_pick
 
-    segs = _split(rec.planned, rec.timings)
+    segs = split_segments(rec.planned, rec.timings)
     if not segs:
         return None
     return execute_pick(

@@ -75,7 +75,13 @@ from mcap.writer import CompressionType
 from mcap.writer import Writer as McapWriter
 
 from deploy.ros import messages as rm
-from deploy.types import AttemptRecord, RobotObservation, VacuumEvent, ViewFrame
+from deploy.types import (
+    AttemptRecord,
+    JointTrajectory,
+    RobotObservation,
+    VacuumEvent,
+    ViewFrame,
+)
 from sim.errors import SimError
 from sim.files import json_default
 
@@ -184,6 +190,53 @@ def decode_metadata(data: dict[str, str]) -> dict[str, Any]:
     data = dict(data)
     json_keys = set(json.loads(data.pop(_JSON_KEYS, "[]")))
     return {k: json.loads(v) if k in json_keys else v for k, v in data.items()}
+
+
+# ----------------------------------------------------------------------------- plans
+
+#: the segments of a pick's plan, in the order they run and are logged
+SEGMENTS = ("transit", "approach", "retreat", "lift", "place", "home")
+
+
+def split_segments(planned: JointTrajectory, timings: dict, names=SEGMENTS) -> dict:
+    """A logged plan cut back into its segments ``names``, by the durations the attempt
+    logged in ``timings`` (``seg_{name}``); {} where one is missing. Logs before
+    2026-12-25 had no retreat segment (it was the lift's first part): it reads as empty."""
+    out, t0 = {}, 0.0
+    tol = 1e-6  # s: the boundaries are sums of durations, the times a concatenation's
+    for name in names:
+        d = timings.get(f"seg_{name}")
+        if d is None and name == "retreat" and "seg_lift" in timings:
+            d = 0.0
+        if d is None:
+            return {}
+        sel = (planned.times >= t0 - tol) & (planned.times <= t0 + d + tol)
+        # the chained sample at the boundary starts the segment at 0 exactly (a rounding
+        # of -3e-11 s made the twin refuse every re-executed approach)
+        times = np.maximum(planned.times[sel] - t0, 0.0)
+        out[name] = JointTrajectory(
+            planned.joint_names,
+            times,
+            planned.positions[sel],
+            planned.velocities[sel],
+            planned.accelerations[sel],
+        )
+        t0 += d
+    return out
+
+
+def as_logged(segments: dict[str, JointTrajectory]) -> dict[str, JointTrajectory]:
+    """``segments`` as a replay reads them back from the log: chained into one plan, held to
+    the nanosecond a ROS Duration keeps and cut again by their durations. The loop executes
+    these, so that ``deploy replay --execute`` moves the arm along bit for bit the same
+    joint targets. Why: a pile is chaotic. The raw segments differ from the logged ones by
+    under a nanosecond in time and one rounding of the first sample (the concatenation keeps
+    the previous segment's last one), and re-executed, a level-2 bin's objects stood up to
+    2 mm from the run's after the first approach (twin scene 1000, code 2046835)."""
+    planned = JointTrajectory.concat(list(segments.values()))
+    back = rm.from_ros_joint_trajectory(rm.to_ros_joint_trajectory(rm.drop_repeated_times(planned)))
+    timings = {f"seg_{name}": seg.duration for name, seg in segments.items()}
+    return split_segments(back, timings, tuple(segments))
 
 
 # ----------------------------------------------------------------------------- writing

@@ -418,7 +418,7 @@ def test_replay_top_must_be_positive(tmp_path):
 
 
 def test_replay_cuts_the_logged_plan_back_into_segments_that_start_at_zero():
-    from deploy.log.replay import SEGMENTS, _split
+    from deploy.log.trial_log import SEGMENTS, split_segments
     from deploy.types import JointTrajectory
 
     rng = np.random.default_rng(0)
@@ -432,7 +432,7 @@ def test_replay_cuts_the_logged_plan_back_into_segments_that_start_at_zero():
     planned = JointTrajectory.concat(parts)
     # the durations as logged: a float sum a hair off the concatenation's boundaries
     timings = {f"seg_{n}": p.duration + 3e-11 for n, p in zip(SEGMENTS, parts, strict=True)}
-    segs = _split(planned, timings)
+    segs = split_segments(planned, timings)
     assert list(segs) == list(SEGMENTS)
     for name, p in zip(SEGMENTS, parts, strict=True):
         s = segs[name]
