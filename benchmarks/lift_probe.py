@@ -6,7 +6,8 @@ their logged plans, which brings the twin to the state the run had if its physic
 (each re-executed outcome is printed beside the logged one as the check).
 
     python benchmarks/lift_probe.py runs/.../level2/scene005.mcap [--attempt 2]
-        [--retreat 0.008] [--press 0.004] [--seal-stop on] [--every 10]
+        [--retreat 0.008] [--press 0.004] [--seal-stop on] [--touch 0.015]
+        [--phase-sync on] [--every 10]
 
 Prints, from the seal forming to the peak strain: the joint's compression (along < 0) or
 pull along the approach (mm), its shear (mm), stretch and bend over what breaks them, the
@@ -39,6 +40,8 @@ def main() -> None:
     ap.add_argument("--retreat", type=float, default=None, help="m (default: the run's)")
     ap.add_argument("--press", type=float, default=None, help="m (default: the run's)")
     ap.add_argument("--seal-stop", choices=("on", "off"), default=None, help="default: the run's")
+    ap.add_argument("--touch", type=float, default=None, help="m (default: the run's)")
+    ap.add_argument("--phase-sync", choices=("on", "off"), default=None, help="default: the run's")
     ap.add_argument("--every", type=int, default=10, help="print every Nth step")
     ap.add_argument("--attempt", type=int, default=0, help="the attempt's index in the log")
     a = ap.parse_args()
@@ -53,7 +56,7 @@ def main() -> None:
     cal = run.camera_calibration
     twin = SimFetch(run.twin, cup, None if cal is None else calibration_from_data(cal, a.log))
     ws = logged_workspace(meta, a.log)
-    logged_planner = make_planner(ws, cup)
+    logged_planner = make_planner(ws, cup, run.pick.plan)  # the run's moves, as planned then
     for before in tf.attempts[: a.attempt]:
         _re_look(twin, logged_planner, before, run.pick.views)
         if is_nudge(before.details):
@@ -69,6 +72,10 @@ def main() -> None:
         plan_cfg = replace(plan_cfg, retreat=a.retreat)
     if a.press is not None:
         plan_cfg = replace(plan_cfg, press=a.press)
+    if a.touch is not None:
+        plan_cfg = replace(plan_cfg, touch=a.touch)
+    if a.phase_sync is not None:
+        plan_cfg = replace(plan_cfg, phase_sync=a.phase_sync == "on")
     planner = make_planner(ws, cup, plan_cfg)
     c = rec.chosen
     g = Grasps(
@@ -134,7 +141,7 @@ def main() -> None:
     )
     tilt = np.degrees(np.arccos(-rec.candidate_rotations[c][2, 0]))
     print(
-        f"{a.log}: attempt {rec.index} logged {rec.reason!r}; planned again with press {plan_cfg.press} m, retreat {plan_cfg.retreat} m: "
+        f"{a.log}: attempt {rec.index} logged {rec.reason!r}; planned again with press {plan_cfg.press} m, retreat {plan_cfg.retreat} m, touch {plan_cfg.touch} m, phase sync {plan_cfg.phase_sync}: "
         f"{out.reason!r}, peak strain {out.peak_strain}; object {twin.object_name(rec.object_id)}, "
         f"approach {tilt:.0f} deg from straight down"
     )

@@ -47,7 +47,9 @@ def replay_log(path, execute: bool = False, top: int = 5) -> dict:
         from deploy.planning.planner import make_planner
 
         ws = logged_workspace(meta, path)
-        planner = make_planner(ws, cup)
+        # the run's own plan settings: the moves the loop plans as it executes (a set-down,
+        # a back-out) come out as they did in the run
+        planner = make_planner(ws, cup, logged_run(meta, path).pick.plan)
         crop = ws.crop
     if execute:
         if planner is None:
@@ -198,7 +200,11 @@ LEGACY_PICK = {
     "buried_depth": None,  # no ordering by depth in the pile before 2026-12-24
     "seal_stop": False,  # approaches pressed on to the planned contact before 2026-12-25
 }
-LEGACY_PLAN = {"carry_tilt": None}  # carries not bounded in the cup's turn before 2026-12-24
+LEGACY_PLAN = {
+    "carry_tilt": None,  # carries not bounded in the cup's turn before 2026-12-24
+    "touch": 0.0,  # the approach one straight piece before 2026-12-25 (eleventh session)
+    "phase_sync": False,  # ruckig's time synchronisation before 2026-12-25 (eleventh)
+}
 LEGACY_TWIN = {"substeps": 1}  # one physics step per control step before 2026-12-24 (fifth)
 
 

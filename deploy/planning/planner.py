@@ -10,7 +10,10 @@ retreat (``retreat`` m straight back along the approach), straight lift (``lift`
 ``lift_low`` at the rim of the reach), transit to the drop point with the cup held as at
 the lift, and back home after the release. Straight segments are joint-interpolated between
 IK solutions seeded one from the other; the tip's deviation from the line is checked and
-the segment subdivided where it exceeds ``line_tol``.
+the segment subdivided where it exceeds ``line_tol``. Every segment moves its joints in
+phase (ruckig's phase synchronisation), so it follows the joint line it was checked on; the
+approach's last ``touch`` m, where the cup meets the surface, is a short straight segment
+of its own, so that the cup moves along its axis there.
 """
 
 from __future__ import annotations
@@ -19,7 +22,7 @@ import time
 from dataclasses import dataclass, field
 
 import numpy as np
-from ruckig import InputParameter, Result, Ruckig, Trajectory
+from ruckig import InputParameter, Result, Ruckig, Synchronization, Trajectory
 from scipy.spatial import cKDTree
 
 from deploy.planning.kinematics import FetchKinematics
@@ -63,6 +66,20 @@ class PlanConfig:
     #: of the reach); the pick loop checks a rise of 5 cm
     via_heights: tuple[float, ...] = (0.15, 0.30)  #: m above the pre-grasp, via points tried
     line_tol: float = 0.004  #: m of tip deviation allowed on straight segments
+    #: m before the contact where the approach stops and goes on as a straight segment of
+    #: its own: the part where the lip meets the surface and presses. A joint line bows
+    #: (up to ``line_tol``), so over a 10 cm approach the cup came into the last 6 mm up to
+    #: 23 degrees off its own axis and sheared the seal it had just made by 2.3 mm: a 14 g
+    #: bowl pressed against the bin wall, set down (twin level-2 scene 1000, attempt 32).
+    #: Over 15 mm the bow is a few hundredths of a millimetre. 0: one piece, as before
+    touch: float = 0.015
+    #: every joint of a segment on the same normalised profile (ruckig's phase
+    #: synchronisation), so that it follows the straight joint line between its ends: the
+    #: path the straight segments' line check (:meth:`Planner.line_ok`) judges. With time
+    #: synchronisation (False, ruckig's default) the joints' profiles differ and the path
+    #: curves: the approaches of a level-2 bin left their line by up to 5.7 mm against the
+    #: 4 mm checked (twin scene 1000, 2026-12-25)
+    phase_sync: bool = True
     slow: float = 0.25  #: velocity scale on the straight segments
     carry: float = 0.4  #: velocity scale while carrying the object to the drop box
     dt: float = 1.0 / 60.0  #: s between trajectory samples
@@ -365,6 +382,8 @@ class Planner:
         inp.max_velocity = list(map(float, lim.velocity * scale))
         inp.max_acceleration = list(map(float, lim.acceleration * max(scale, 0.5)))
         inp.max_jerk = list(map(float, lim.jerk))
+        if self.cfg.phase_sync:
+            inp.synchronization = Synchronization.Phase
         traj = Trajectory(8)
         res = self.otg.calculate(inp, traj)
         if res not in (Result.Working, Result.Finished):
@@ -606,6 +625,20 @@ class Planner:
         first_failure.seconds = time.perf_counter() - t0
         return first_failure
 
+    def _approach(self, q_pre, p_pre, p_contact, a) -> list[np.ndarray] | None:
+        """Joint waypoints of the straight approach from ``q_pre`` (at ``p_pre``) to the
+        contact: its last :attr:`PlanConfig.touch` m on a straight segment of their own
+        (None: unreachable)."""
+        touch = self.cfg.touch
+        if touch <= 0 or touch >= np.linalg.norm(p_contact - p_pre):
+            return self.straight(q_pre, p_pre, p_contact, a)
+        p_touch = p_contact - touch * a
+        near = self.straight(q_pre, p_pre, p_touch, a)
+        if near is None:
+            return None
+        last = self.straight(near[-1], p_touch, p_contact, a)
+        return None if last is None else near + last
+
     def _lift_along_approach(self, q_back, p_back, a):
         """(pull, lift) back out along the approach axis, for a grasp whose straight-up lift
         is out of reach: at the rim of the reach a tilted grasp's vertical line can leave
@@ -648,7 +681,7 @@ class Planner:
         # "via point above the pre-grasp unreachable"): straight to the pre-grasp, the
         # transit checked against the pile as any
         direct = not vias
-        approach = self.straight(q_pre, p_pre, p_contact, a)
+        approach = self._approach(q_pre, p_pre, p_contact, a)
         if approach is None:
             return PlanFailure("straight approach unreachable", time.perf_counter() - t0)
         back, p_back = [], p_contact

@@ -188,6 +188,7 @@ def test_a_cone_out_of_the_arms_reach_is_pushed_toward_the_centre_then_picked():
     its grasps' straight lifts are out of reach, alone on the table: the loop pushes it
     toward the workspace's centre, 10 cm past its own (a push for the pile went 5 cm, and
     that left it out of reach in the scene), then picks it."""
+    from deploy.nudge import out_of_reach
     from deploy.pick import PickConfig, pick_all
     from deploy.robot.twin import CalibrationError, SimFetch, TwinConfig
     from sim.transforms import pose_to_matrix
@@ -204,7 +205,10 @@ def test_a_cone_out_of_the_arms_reach_is_pushed_toward_the_centre_then_picked():
         res = pick_all(tw, tw.cup, PickConfig(max_attempts=2), oracle=tw)
         assert res.nudges, res.stopped
         push = res.nudges[0].details["push"]
-        assert push["out_of_reach"] and "unreachable" in res.nudges[0].details["stuck"]
+        # out of reach as the planner says it (an IK target unreachable or, since the
+        # phase-synchronised planning of 2026-12-25, the transit folding the arm into the
+        # torso on the way there)
+        assert push["out_of_reach"] and out_of_reach(res.nudges[0].details["stuck"])
         d, c = np.array(push["direction"]), np.array(push["centre"][:2])
         assert d @ (-c / np.linalg.norm(c)) > np.cos(np.radians(NudgeConfig().reach_cone_deg))
         assert (np.array(push["end"][:2]) - c) @ d == pytest.approx(NudgeConfig().reach_beyond)
