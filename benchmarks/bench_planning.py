@@ -12,7 +12,9 @@ Also how far each plannable carry turns the cup's axis away from the lift's (the
 ``PlanConfig.carry_tilt``; ``--carry-tilt off`` plans without it, as before 2026-12-24).
 
 Run: .venv/bin/python benchmarks/bench_planning.py [--scenes 1:1000 2:1000] [--per-scene 24]
-  [--carry-tilt DEG|off]
+  [--carry-tilt DEG|off] [--touch M] [--phase-sync on|off]
+(``--touch 0 --phase-sync off``: the straight segments as planned before 2026-12-25, the
+approach one piece and the joints time-synchronised.)
 """
 
 from __future__ import annotations
@@ -22,6 +24,7 @@ import logging
 import statistics
 import time
 import warnings
+from dataclasses import replace
 
 import numpy as np
 
@@ -95,11 +98,17 @@ def main() -> None:
     ap.add_argument("--per-scene", type=int, default=24)
     ap.add_argument("--outcomes", help="write each target's outcome (JSON list) here")
     ap.add_argument("--carry-tilt", default=None, help="degrees, or off (default: PlanConfig's)")
+    ap.add_argument("--touch", type=float, default=None, help="m (default: PlanConfig's)")
+    ap.add_argument("--phase-sync", choices=("on", "off"), default=None)
     args = ap.parse_args()
     cfg = PlanConfig()
     if args.carry_tilt is not None:
         tilt = None if args.carry_tilt == "off" else np.radians(float(args.carry_tilt))
-        cfg = PlanConfig(carry_tilt=tilt)
+        cfg = replace(cfg, carry_tilt=tilt)
+    if args.touch is not None:
+        cfg = replace(cfg, touch=args.touch)
+    if args.phase_sync is not None:
+        cfg = replace(cfg, phase_sync=args.phase_sync == "on")
     warnings.filterwarnings("ignore")
     logging.disable(logging.WARNING)
     fresh_res, shared, reverse, full = [], [], [], []

@@ -141,8 +141,13 @@ def _plan(planner, q_now, q_home, p, a, cfg: TrialConfig, lift: bool):
     q_pre = planner.solve(p_pre, a, q_now, q_home)
     if q_pre is None:
         return None, "pre-grasp unreachable (no IK solution)"
-    q_via = planner.solve(p_pre + np.array([0, 0, 0.12]), a, q_pre)
-    if q_via is None:
+    # via points above the pre-grasp, tried in turn until a transit clears the table (the
+    # pick planner's routes do the same): with the joints moving in phase the transit
+    # follows its joint line, and over one cell the lower via's swept the gripper through
+    # the table
+    vias = [planner.solve(p_pre + np.array([0, 0, h]), a, q_pre) for h in (0.12, 0.30)]
+    vias = [q for q in vias if q is not None]
+    if not vias:
         return None, "via point above the pre-grasp unreachable"
     p_contact = p + cfg.press * a
     approach = planner.straight(q_pre, p_pre, p_contact, a)
@@ -155,10 +160,15 @@ def _plan(planner, q_now, q_home, p, a, cfg: TrialConfig, lift: bool):
             [planner.segment(x, y, scale) for x, y in zip(qs[:-1], qs[1:], strict=True)]
         )
 
-    segs = {
-        "transit": chain([q_now, q_via, q_pre], 1.0),
-        "approach": chain([q_pre, *approach]),
-    }
+    why = None
+    for q_via in vias:
+        transit = chain([q_now, q_via, q_pre], 1.0)
+        why = planner.collides(transit, None)
+        if not why:
+            break
+    if why:
+        return None, f"transit: {why}"
+    segs = {"transit": transit, "approach": chain([q_pre, *approach])}
     q_c = approach[-1]
     if lift:
         up = planner.straight(q_c, p_contact, p_contact + np.array([0, 0, cfg.lift]), a)
@@ -171,9 +181,6 @@ def _plan(planner, q_now, q_home, p, a, cfg: TrialConfig, lift: bool):
         return None, "straight retreat unreachable"
     segs["retreat"] = chain([q_c, *back])
     segs["home"] = planner.segment(back[-1], q_home)
-    why = planner.collides(segs["transit"], None)
-    if why:
-        return None, f"transit: {why}"
     return segs, "ok"
 
 

@@ -126,7 +126,8 @@ def read_trial_attempts(path: str | Path) -> list[dict]:
                     tb = (out.get("details") or {}).get("testboard")
                     if tb is None:
                         continue
-                    rows.append({**tb, "success": bool(out["success"]), "reason": out["reason"]})
+                    row = {**tb, "success": bool(out["success"]), "reason": out["reason"]}
+                    rows.append((int(out.get("index", len(rows))), row))
             except (McapError, EOFError, ValueError) as e:
                 if not rows:
                     raise ConfigError(f"--trials {p}: not a readable trial log ({e})") from None
@@ -137,7 +138,9 @@ def read_trial_attempts(path: str | Path) -> list[dict]:
             f"--trials {p}: no testboard attempts in it: pass logs written by "
             "`testboard trial --log FILE.mcap`"
         )
-    return rows
+    # in the order they were made: the reader yields them by log time, and the attempts
+    # of a trial share one observation's stamp, so that order was by how long each took
+    return [row for _, row in sorted(rows, key=lambda r: r[0])]
 
 
 def trials_table(rows: list[dict]) -> dict:
