@@ -232,12 +232,21 @@ def spaced(moved: np.ndarray, step: float) -> np.ndarray:
     return np.nonzero(keep)[0]
 
 
-def held_volume(points: np.ndarray, step: float = 0.015, pad: float = 0.01) -> np.ndarray:
+def held_volume(
+    points: np.ndarray, step: float = 0.015, pad: float = 0.01, floor: float | None = 0.0
+) -> np.ndarray:
     """Points filling the box around an object's observed points (world axes, padded by
-    ``pad``): what a carried object may occupy. The camera sees one side of it; the hidden
-    back and underside are inside the box of the seen silhouette and heights."""
+    ``pad``): what a carried object may occupy. The camera sees one side of it: the hidden
+    back is inside the box of the seen silhouette, but the hidden underside reaches down to
+    whatever the object rests on, which the seen heights do not bound. Where neighbours
+    hide its sides, the box of its seen heights ends centimetres above its bottom: a 7.5 cm
+    block seen over its top 4.5 cm was carried into a bottle's top by its unseen lower part
+    and knocked off (twin, level-2 scene 1005, 2026-12-25). So the box reaches down to
+    ``floor`` (z, m: the table top; None: the seen heights), as low as the object can be."""
     p = np.asarray(points, float)
     lo, hi = p.min(axis=0) - pad, p.max(axis=0) + pad
+    if floor is not None:
+        lo[2] = min(lo[2], floor)
     axes = [
         np.linspace(a, b, max(2, int(np.ceil((b - a) / step)) + 1))
         for a, b in zip(lo, hi, strict=True)

@@ -538,6 +538,64 @@ def test_carried_object_is_raised_clear_of_the_table(twin):
     assert isinstance(no_raise.plan_pick(*args, drop, None), PickPlan)  # nothing held: fine
 
 
+def test_the_carry_clears_the_held_objects_unseen_underside(twin):
+    """An object seen only over its top (neighbours hide its sides) still reaches down to
+    what it rests on. Its carry must take that unseen lower part clear of the pile: a
+    check of the box of its seen heights sweeps it through a neighbour's top."""
+    from deploy.planning.planner import held_volume
+
+    top = frame_from_approach(np.array([[0.0, 0.0, -1.0]]))[0]
+    oid = next(iter(twin.objects))
+    p_obj = twin.object_positions()[oid]
+    height = 0.12  # the object: a 5 cm square box 12 cm tall on the table, seen at its top
+    grasp = np.array([p_obj[0], p_obj[1], height])
+    u = np.linspace(-0.025, 0.025, 6)
+    seen = np.array([[grasp[0] + x, grasp[1] + y, height] for x in u for y in u])
+    assert held_volume(seen)[:, 2].min() <= 0.0 < held_volume(seen, floor=None)[:, 2].min() - 0.1
+    g = np.array([[x, y, z] for x in u for y in u for z in np.linspace(0.0, height, 13)])
+    body = (g - grasp) @ top  # the whole object in the tip frame at the contact
+    planner = Planner(twin.kinematics, twin.limits)
+    args = (twin.joint_positions(), twin.home, grasp, top)
+    drop = np.array(twin.cfg.drop_xyz)
+
+    def swept(plan):  # the whole object's points along the carry
+        tips = twin.kinematics.fk(plan.segments["place"].positions)
+        return (body @ np.transpose(tips[:, :3, :3], (0, 2, 1)) + tips[:, None, :3, 3]).reshape(
+            -1, 3
+        )
+
+    free = planner.plan_pick(*args, None, oid, drop, seen)
+    assert isinstance(free, PickPlan), free
+    # a neighbour's top under the carry, 10 cm on from the lift: 5 cm above where the
+    # object's bottom passes, 6 cm below the box of its seen heights
+    tips = twin.kinematics.fk(free.segments["place"].positions)[:, :3, 3]
+    k = int(np.argmax(np.linalg.norm(tips[:, :2] - grasp[:2], axis=1) > 0.10))
+    col_top = tips[k, 2] - height + 0.05
+    v = np.linspace(-0.03, 0.03, 7)
+    column = np.array(
+        [
+            [tips[k, 0] + x, tips[k, 1] + y, z]
+            for x in v
+            for y in v
+            for z in np.linspace(0.0, col_top, 12)
+        ]
+    )
+    d_free = min(
+        np.linalg.norm(s[:, None] - column[None], axis=2).min()
+        for s in np.array_split(swept(free), 20)
+    )
+    assert d_free < 0.005  # the carry planned without the neighbour sweeps through it
+    inst = np.r_[np.full(len(column), 7), np.full(len(seen), oid)]
+    scene = CollisionScene(np.r_[column, seen], inst)
+    plan = planner.plan_pick(*args, scene, oid, drop, seen)
+    assert isinstance(plan, PickPlan), plan
+    d = min(
+        np.linalg.norm(s[:, None] - column[None], axis=2).min()
+        for s in np.array_split(swept(plan), 20)
+    )
+    assert d > 0.005  # raised or routed round: the whole object clears it
+
+
 @pytest.mark.parametrize(
     "xy, azimuth, bound",
     [
