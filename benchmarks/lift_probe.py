@@ -1,9 +1,11 @@
-"""What the seal goes through in one lift: an attempt of a logged twin run, its grasp
-planned again on a fresh twin of the run, executed by the loop's own sequence, with the
-suction joint's deformation and the contacts on the held object at every physics step.
-For ``--attempt K`` > 0 the K attempts (and nudges) before it are executed again first from
-their logged plans, which brings the twin to the state the run had if its physics repeats
-(each re-executed outcome is printed beside the logged one as the check).
+"""What the seal goes through in one pick: an attempt of a logged twin run executed on a
+fresh twin of the run by the loop's own sequence, with the suction joint's deformation and
+the contacts on the held object at every physics step. The attempts (and nudges) before it
+are executed again first from their logged plans, which brings the twin to the state the
+run had (replays are exact since 2026-12-25; each re-executed outcome is printed beside the
+logged one as the check). The attempt itself runs its logged plan; any of ``--retreat``,
+``--press``, ``--touch`` or ``--phase-sync`` plans it again with that one setting changed
+(the carry checked with the object's points of the attempt's first view).
 
     python benchmarks/lift_probe.py runs/.../level2/scene005.mcap [--attempt 2]
         [--retreat 0.008] [--press 0.004] [--seal-stop on] [--touch 0.015]
@@ -11,8 +13,13 @@ their logged plans, which brings the twin to the state the run had if its physic
 
 Prints, from the seal forming to the peak strain: the joint's compression (along < 0) or
 pull along the approach (mm), its shear (mm), stretch and bend over what breaks them, the
-object's height and the contact forces on it from each other body (N). Used to find why
-light objects were set down in the bins (docs/deploy.md, issue 17).
+object's height and the contact forces on it from each other body (N). Then each body the
+held object first pressed on with 1 N or more: when, where in the cup frame (x along the
+approach), and how far that point was from the nearest point of the attempt's cloud, beside
+the box today's planner carries for it (``deploy.planning.planner.held_volume`` of its
+points in the first view).
+Used to find why light objects were set down in the bins and why objects fell off on the
+way to the box (docs/deploy.md, issue 17).
 """
 
 from __future__ import annotations
@@ -22,14 +29,16 @@ import warnings
 from dataclasses import replace
 
 import numpy as np
+from scipy.spatial import cKDTree
 
 from calibration.result import calibration_from_data
 from deploy.log.replay import _re_execute, _re_look, logged_run, logged_workspace
 from deploy.log.trial_log import as_logged, read_trials, split_segments
 from deploy.nudge import is_nudge
 from deploy.pick import NUDGE_SEGMENTS, execute_nudge, execute_pick, plan_first
-from deploy.planning.planner import CollisionScene, make_planner
+from deploy.planning.planner import CollisionScene, held_volume, make_planner
 from deploy.robot.twin import SimFetch
+from sim.cloud import backproject
 from sim.grasp import Grasps
 from sim.suction.cup import CupSpec
 
@@ -67,33 +76,54 @@ def main() -> None:
         again = _re_execute(twin, logged_planner, before, run.pick)
         print(f"attempt {before.index}: logged {before.reason!r}, again success={again}")
     _re_look(twin, logged_planner, rec, run.pick.views)  # the attempt's own further views
-    plan_cfg = run.pick.plan
-    if a.retreat is not None:
-        plan_cfg = replace(plan_cfg, retreat=a.retreat)
-    if a.press is not None:
-        plan_cfg = replace(plan_cfg, press=a.press)
-    if a.touch is not None:
-        plan_cfg = replace(plan_cfg, touch=a.touch)
-    if a.phase_sync is not None:
-        plan_cfg = replace(plan_cfg, phase_sync=a.phase_sync == "on")
-    planner = make_planner(ws, cup, plan_cfg)
+    # the target's points in the attempt's first view (the segmenter's instances)
     c = rec.chosen
-    g = Grasps(
-        [rec.candidate_objects[c]],
-        rec.candidate_positions[c : c + 1],
-        rec.candidate_rotations[c : c + 1],
-    )
-    plan, _, why = plan_first(
-        planner,
-        twin.joint_positions(),
-        twin.home,
-        g,
-        CollisionScene(rec.cloud_points),
-        np.array(twin.cfg.drop_xyz),
-        5,
-    )
-    if plan is None:
-        raise SystemExit(f"not plannable again: {why[:1]}")
+    target = int(rec.candidate_objects[c])
+    pts, valid = backproject(rec.observation.depth, rec.observation.K, rec.observation.cam_to_world)
+    labels = np.zeros(len(pts), int) if rec.instances is None else rec.instances.reshape(-1)
+    held_pts = pts[valid & (labels == target)].astype(float)
+    changes = {
+        k: v
+        for k, v in dict(
+            retreat=a.retreat,
+            press=a.press,
+            touch=a.touch,
+            phase_sync=None if a.phase_sync is None else a.phase_sync == "on",
+        ).items()
+        if v is not None
+    }
+    plan_cfg = replace(run.pick.plan, **changes)
+    planner = make_planner(ws, cup, plan_cfg)
+    if changes:
+        g = Grasps(
+            [rec.candidate_objects[c]],
+            rec.candidate_positions[c : c + 1],
+            rec.candidate_rotations[c : c + 1],
+        )
+        plan, _, why = plan_first(
+            planner,
+            twin.joint_positions(),
+            twin.home,
+            g,
+            CollisionScene(rec.cloud_points),
+            np.array(twin.cfg.drop_xyz),
+            5,
+            held={target: held_pts},
+        )
+        if plan is None:
+            raise SystemExit(f"not plannable again: {why[:1]}")
+        segments = as_logged(plan.segments)  # as the loop executes a plan
+        how = "planned again with " + ", ".join(f"{k} {v}" for k, v in changes.items())
+    else:
+        segments = split_segments(rec.planned, rec.timings)
+        if not segments:
+            raise SystemExit(f"attempt {rec.index} has no logged plan: {rec.reason!r}")
+        how = "its logged plan"
+    t_c = planner.kin.fk(segments["approach"].positions[-1])
+    box = (held_volume(held_pts) - t_c[:3, 3]) @ t_c[:3, :3] if len(held_pts) else np.zeros((1, 3))
+    cloud = cKDTree(rec.cloud_points)
+    names = {o.entity.name: oid for oid, o in twin.objects.items()}
+    touched: dict[str, tuple] = {}
     rows = []
     step = twin._step
     dt = twin.sapien_scene.get_timestep()
@@ -110,6 +140,7 @@ def main() -> None:
         stretch, angle = j._deformation()
         held = twin.objects[twin.held].entity
         forces = {}
+        m_cup = cf.to_transformation_matrix()
         for con in twin.sapien_scene.get_contacts():
             ents = [b.entity for b in con.bodies]
             if held in ents:
@@ -117,6 +148,10 @@ def main() -> None:
                 f = sum(np.linalg.norm(np.asarray(p.impulse)) for p in con.points) / dt
                 if f > 1e-3:
                     forces[other] = forces.get(other, 0.0) + f
+                if f >= 1.0 and other in names and other not in touched:
+                    at = np.mean([np.asarray(p.position) for p in con.points], axis=0)
+                    d_cloud = float(cloud.query(at)[0])
+                    touched[other] = (len(rows), f, (at - m_cup[:3, 3]) @ m_cup[:3, :3], d_cloud)
         rows.append(
             (
                 along * 1e3,
@@ -131,7 +166,7 @@ def main() -> None:
     twin._step = watched
     out = execute_pick(
         twin,
-        as_logged(plan.segments),  # as the loop executes a plan
+        segments,
         planner,
         run.pick.lift_check,
         twin,
@@ -141,7 +176,7 @@ def main() -> None:
     )
     tilt = np.degrees(np.arccos(-rec.candidate_rotations[c][2, 0]))
     print(
-        f"{a.log}: attempt {rec.index} logged {rec.reason!r}; planned again with press {plan_cfg.press} m, retreat {plan_cfg.retreat} m, touch {plan_cfg.touch} m, phase sync {plan_cfg.phase_sync}: "
+        f"{a.log}: attempt {rec.index} logged {rec.reason!r}; {how}: "
         f"{out.reason!r}, peak strain {out.peak_strain}; object {twin.object_name(rec.object_id)}, "
         f"approach {tilt:.0f} deg from straight down"
     )
@@ -154,6 +189,20 @@ def main() -> None:
         al, sh, st, be, z, f = rows[k]
         fs = ", ".join(f"{n} {v:.2f}" for n, v in sorted(f.items()))
         print(f"| {k} | {al:.2f} | {sh:.2f} | {st:.2f} | {be:.2f} | {z:.4f} | {fs} |")
+    lo, hi = box.min(axis=0), box.max(axis=0)
+    print(
+        f"\nthe box carried (cup frame, m): x {lo[0]:.3f} .. {hi[0]:.3f}, y {lo[1]:.3f} .. "
+        f"{hi[1]:.3f}, z {lo[2]:.3f} .. {hi[2]:.3f}"
+    )
+    print(
+        "| body first pressed on (>= 1 N) | step | N | where, cup frame (m) | to the cloud (mm) |"
+    )
+    print("|---|---:|---:|---|---:|")
+    for other, (k, f, at, d_cloud) in touched.items():
+        where = ", ".join(f"{v:.3f}" for v in at)
+        print(
+            f"| {other} ({twin.object_name(names[other])}) | {k} | {f:.1f} | {where} | {d_cloud * 1e3:.1f} |"
+        )
     twin.close()
 
 
