@@ -12,9 +12,10 @@ Also how far each plannable carry turns the cup's axis away from the lift's (the
 ``PlanConfig.carry_tilt``; ``--carry-tilt off`` plans without it, as before 2026-12-24).
 
 Run: .venv/bin/python benchmarks/bench_planning.py [--scenes 1:1000 2:1000] [--per-scene 24]
-  [--carry-tilt DEG|off] [--touch M] [--phase-sync on|off]
+  [--carry-tilt DEG|off] [--touch M] [--phase-sync on|off] [--walls on|off]
 (``--touch 0 --phase-sync off``: the straight segments as planned before 2026-12-25, the
-approach one piece and the joints time-synchronised.)
+approach one piece and the joints time-synchronised. ``--walls off``: the bin's walls not
+checked as known geometry, as before 2026-12-25, twelfth session.)
 """
 
 from __future__ import annotations
@@ -100,6 +101,9 @@ def main() -> None:
     ap.add_argument("--carry-tilt", default=None, help="degrees, or off (default: PlanConfig's)")
     ap.add_argument("--touch", type=float, default=None, help="m (default: PlanConfig's)")
     ap.add_argument("--phase-sync", choices=("on", "off"), default=None)
+    ap.add_argument(
+        "--walls", choices=("on", "off"), default="on", help="off: the bin's walls not checked"
+    )
     args = ap.parse_args()
     cfg = PlanConfig()
     if args.carry_tilt is not None:
@@ -119,9 +123,10 @@ def main() -> None:
     for spec in args.scenes:
         level, seed = spec.split(":")
         robot, scene, ts = targets(level, int(seed), args.per_scene)
-        one = make_planner(robot.workspace, robot.cup, cfg)
+        ws = robot.workspace if args.walls == "on" else replace(robot.workspace, bin=())
+        one = make_planner(ws, robot.cup, cfg)
         for t in ts:  # a fresh planner per target: the reference, and the timings
-            p = make_planner(robot.workspace, robot.cup, cfg)
+            p = make_planner(ws, robot.cup, cfg)
             rec = Recorder(p)
             t0 = time.perf_counter()
             res = plan(p, robot, scene, t)
@@ -140,7 +145,7 @@ def main() -> None:
                     sum(s.duration for s in res.segments.values())
                 )
         shared += [outcome(plan(one, robot, scene, t)) for t in ts]
-        back = make_planner(robot.workspace, robot.cup, cfg)
+        back = make_planner(ws, robot.cup, cfg)
         reverse += [outcome(plan(back, robot, scene, t)) for t in ts[::-1]][::-1]
     n = len(fresh_res)
     ok_iters = [i for i, ok in rec_calls if ok]

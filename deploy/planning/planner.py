@@ -232,6 +232,27 @@ def spaced(moved: np.ndarray, step: float) -> np.ndarray:
     return np.nonzero(keep)[0]
 
 
+def bin_walls(bin_: tuple[float, ...]) -> np.ndarray:
+    """(4, 2, 3) the lower and upper corners of the bin's four walls (table frame; none
+    without a bin) from the workspace's [centre x, centre y, inner x, inner y, height,
+    wall]. The arm is checked against them as it is against the table: known geometry,
+    where the cloud may have none. The arm's own shadow in the projector's light hides the
+    near right corner of the bin from the head camera (docs/deploy.md), and a gripper came
+    down onto that corner's rim at 500 N, 3.5 cm from the nearest point of the cloud (twin,
+    level-2 bin 1002, attempt 16, code da88542)."""
+    if not bin_:
+        return np.zeros((0, 2, 3))
+    cx, cy, ix, iy, h, w = bin_
+    x, y = ix / 2, iy / 2
+    lo_hi = [
+        ((cx - x - w, cy - y - w), (cx - x, cy + y + w)),  # the near wall (-x)
+        ((cx + x, cy - y - w), (cx + x + w, cy + y + w)),  # the far wall (+x)
+        ((cx - x, cy - y - w), (cx + x, cy - y)),  # right (-y)
+        ((cx - x, cy + y), (cx + x, cy + y + w)),  # left (+y)
+    ]
+    return np.array([[[*lo, 0.0], [*hi, h]] for lo, hi in lo_hi])
+
+
 def held_volume(
     points: np.ndarray, step: float = 0.015, pad: float = 0.01, floor: float | None = 0.0
 ) -> np.ndarray:
@@ -284,6 +305,7 @@ class Planner:
     ):
         self.kin, self.limits, self.cfg = kin, limits, cfg
         self.table_half = workspace.table_half
+        self.walls = bin_walls(workspace.bin)
         self.otg = Ruckig(8)
         rng = np.random.default_rng(cfg.seed)
         b = limits.bounds
@@ -526,6 +548,16 @@ class Planner:
         why = self_collision(c, r) or body_collision(self.kin, q, c, r)
         if why is not None:
             return why
+        if len(self.walls):
+            # the tool's spheres hold 2 mm over its radius and reach objects lying against
+            # a wall; the arm's keep the cloud's clearance
+            tool = np.array([n == "gripper_link" for n in names])
+            margin = np.where(tool, 0.0, self.cfg.clearance)
+            closest = np.clip(c[:, :, None], self.walls[:, 0], self.walls[:, 1])  # (N,S,4,3)
+            gap = np.linalg.norm(c[:, :, None] - closest, axis=-1).min(axis=2) - r
+            hit = gap < margin
+            if hit.any():
+                return f"{names[np.argwhere(hit)[0][1]]} would hit the bin's wall"
         keep = np.array(
             [not (skip_tool and n in ("gripper_link", "wrist_roll_link")) for n in names]
         )
