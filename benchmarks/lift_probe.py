@@ -36,7 +36,7 @@ from deploy.log.replay import _re_execute, _re_look, logged_run, logged_workspac
 from deploy.log.trial_log import as_logged, read_trials, split_segments
 from deploy.nudge import is_nudge
 from deploy.pick import NUDGE_SEGMENTS, execute_nudge, execute_pick, plan_first
-from deploy.planning.planner import CollisionScene, held_volume, make_planner
+from deploy.planning.planner import CollisionScene, box_corners, held_volume, make_planner
 from deploy.robot.twin import SimFetch
 from sim.cloud import backproject
 from sim.grasp import Grasps
@@ -120,7 +120,11 @@ def main() -> None:
             raise SystemExit(f"attempt {rec.index} has no logged plan: {rec.reason!r}")
         how = "its logged plan"
     t_c = planner.kin.fk(segments["approach"].positions[-1])
-    box = (held_volume(held_pts) - t_c[:3, 3]) @ t_c[:3, :3] if len(held_pts) else np.zeros((1, 3))
+    box = (
+        (box_corners(held_volume(held_pts)) - t_c[:3, 3]) @ t_c[:3, :3]
+        if len(held_pts)
+        else np.zeros((1, 3))
+    )
     cloud = cKDTree(rec.cloud_points)
     names = {o.entity.name: oid for oid, o in twin.objects.items()}
     touched: dict[str, tuple] = {}

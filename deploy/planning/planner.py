@@ -253,27 +253,29 @@ def bin_walls(bin_: tuple[float, ...]) -> np.ndarray:
     return np.array([[[*lo, 0.0], [*hi, h]] for lo, hi in lo_hi])
 
 
-def held_volume(
-    points: np.ndarray, step: float = 0.015, pad: float = 0.01, floor: float | None = 0.0
-) -> np.ndarray:
-    """Points filling the box around an object's observed points (world axes, padded by
-    ``pad``): what a carried object may occupy. The camera sees one side of it: the hidden
-    back is inside the box of the seen silhouette, but the hidden underside reaches down to
-    whatever the object rests on, which the seen heights do not bound. Where neighbours
-    hide its sides, the box of its seen heights ends centimetres above its bottom: a 7.5 cm
-    block seen over its top 4.5 cm was carried into a bottle's top by its unseen lower part
-    and knocked off (twin, level-2 scene 1005, 2026-12-25). So the box reaches down to
-    ``floor`` (z, m: the table top; None: the seen heights), as low as the object can be."""
+def held_volume(points: np.ndarray, pad: float = 0.01, floor: float | None = 0.0) -> np.ndarray:
+    """(2, 3) the lower and upper corners of the box around an object's observed points
+    (world axes, padded by ``pad``): what a carried object may occupy. The camera sees one
+    side of it: the hidden back is inside the box of the seen silhouette, but the hidden
+    underside reaches down to whatever the object rests on, which the seen heights do not
+    bound. Where neighbours hide its sides, the box of its seen heights ends centimetres
+    above its bottom: a 7.5 cm block seen over its top 4.5 cm was carried into a bottle's
+    top by its unseen lower part and knocked off (twin, level-2 scene 1005, 2026-12-25).
+    So the box reaches down to ``floor`` (z, m: the table top; None: the seen heights), as
+    low as the object can be."""
     p = np.asarray(points, float)
     lo, hi = p.min(axis=0) - pad, p.max(axis=0) + pad
     if floor is not None:
         lo[2] = min(lo[2], floor)
-    axes = [
-        np.linspace(a, b, max(2, int(np.ceil((b - a) / step)) + 1))
-        for a, b in zip(lo, hi, strict=True)
-    ]
-    g = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
-    return g
+    return np.stack([lo, hi])
+
+
+def box_corners(box: np.ndarray) -> np.ndarray:
+    """(8, 3) the corners of an axis-aligned box given as (2, 3) lower and upper corners."""
+    lo, hi = np.asarray(box, float)
+    return np.array(
+        [[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])]
+    )
 
 
 @dataclass
@@ -581,35 +583,57 @@ class Planner:
     def carried_hits(
         self,
         traj: JointTrajectory,
-        held_local: np.ndarray,
+        held: tuple[np.ndarray, np.ndarray] | None,
         scene: CollisionScene | None,
         target: int | None,
     ) -> str | None:
-        """Why the object held on the cup (its observed points in the tip frame) would hit
-        the cloud (other instances) or the table along ``traj``, or None. Planners that
-        check only the arm sweep the carried object through the pile."""
-        if len(held_local) == 0:
+        """Why the object held on the cup would hit the cloud (other instances) or the
+        table along ``traj``, or None. ``held``: its box (:func:`held_volume`, world axes
+        at the grasp) and the tip's pose at the contact; the box rides on the tip. Planners
+        that check only the arm sweep the carried object through the pile.
+
+        Each cloud point near a sample is taken into the box's frame and tested against
+        the box grown by the clearance, rather than filling the box with points for the
+        KD-tree: a box reaching down to the table holds hundreds of them, and the fill
+        made the whole plan 15x slower (``benchmarks/bench_planning.py``)."""
+        if held is None:
             return None
+        box, t_c = held
+        corners = (box_corners(box) - t_c[:3, 3]) @ t_c[:3, :3]  # in the tip frame
         tips = self.kin.fk(traj.positions)
-        # how far the held points can move between samples: the tip's travel plus its
-        # turn times the object's reach from the tip
-        reach = float(np.linalg.norm(held_local, axis=1).max())
+        # how far the box can move between samples: the tip's travel plus its turn times
+        # the box's reach from the tip
+        reach = float(np.linalg.norm(corners, axis=1).max())
         d_p = np.linalg.norm(np.diff(tips[:, :3, 3], axis=0), axis=1)
         rel = np.einsum("nji,njk->nik", tips[:-1, :3, :3], tips[1:, :3, :3])
         turn = np.arccos(np.clip((np.trace(rel, axis1=1, axis2=2) - 1.0) / 2.0, -1.0, 1.0))
         tips = tips[spaced(np.r_[0.0, d_p + turn * reach], self.cfg.check_step)]
-        # batched matmul: 10x faster here than the equivalent einsum
-        pts = (
-            held_local @ np.transpose(tips[:, :3, :3], (0, 2, 1)) + tips[:, None, :3, 3]
-        ).reshape(-1, 3)
+        rot, pos = tips[:, :3, :3], tips[:, :3, 3]
+        now = corners @ np.transpose(rot, (0, 2, 1)) + pos[:, None]  # (S, 8, 3)
         h = self.table_half
-        on_table = (np.abs(pts[:, 0]) < h) & (np.abs(pts[:, 1]) < h)
-        if np.any(on_table & (pts[:, 2] < -0.005)):
+        # the box is convex and the table top a plane: its lowest point is a corner
+        on_table = (np.abs(now[..., 0]) < h) & (np.abs(now[..., 1]) < h)
+        if np.any(on_table & (now[..., 2] < -0.005)):
             return "the carried object would hit the table"
-        if scene is not None:
-            hit = scene.hits(pts, np.full(len(pts), self.cfg.clearance), exclude_instance=target)
-            if hit.any():
-                return "the carried object would hit the scene"
+        if scene is None or scene.tree is None:
+            return None
+        # a = rot_k @ R_c^T turns the grasp-time world into the sample's; a point x there
+        # sat at (x - p_k) @ a + c_p when the box was placed
+        a = rot @ t_c[:3, :3].T
+        centre, half = box.mean(axis=0), (box[1] - box[0]) / 2 + self.cfg.clearance
+        centres = (centre - t_c[:3, 3]) @ a.transpose(0, 2, 1) + pos
+        near = scene.tree.query_ball_point(centres, float(np.linalg.norm(half)))
+        counts = np.array([len(n) for n in near])
+        if not counts.any():
+            return None
+        k = np.repeat(np.arange(len(near)), counts)
+        idx = np.concatenate([np.asarray(n, np.int64) for n in near if len(n)])
+        if target is not None:
+            other = scene.instance[idx] != target
+            k, idx = k[other], idx[other]
+        x = np.einsum("mi,mij->mj", scene.points[idx] - pos[k], a[k]) + t_c[:3, 3]
+        if np.any(np.all(np.abs(x - centre) <= half, axis=1)):
+            return "the carried object would hit the scene"
         return None
 
     # ------------------------------------------------------------------ a whole pick
@@ -780,10 +804,9 @@ class Planner:
             "place": None,
             "home": None,
         }
-        held_local = np.zeros((0, 3))
+        held_box = None
         if held is not None and len(held):
-            t_c = self.kin.fk(approach[-1])
-            held_local = (held_volume(held) - t_c[:3, 3]) @ t_c[:3, :3]
+            held_box = (held_volume(held), self.kin.fk(approach[-1]))
         # near the contact the cup and tool touch the target by design
         near = (p, 0.03)
         # the first via point whose transit is clear, direct or through a hub
@@ -833,7 +856,7 @@ class Planner:
             for route in self._carry_routes(top, q_drop, p_start, drop, a):
                 carry = self.chain(route, cfg.carry)
                 w = self.collides(carry, scene, False, target) or self.carried_hits(
-                    carry, held_local, scene, target
+                    carry, held_box, scene, target
                 )
                 if w is not None:
                     why = why or w  # the lowest raise's direct route is the reason reported
