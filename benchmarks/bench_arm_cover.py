@@ -20,9 +20,8 @@ import argparse
 import xml.etree.ElementTree as ET
 
 import numpy as np
-import trimesh
 
-from deploy.planning.body import _origin
+from deploy.planning.body import link_surface
 from deploy.planning.planner import ARM_SPHERES, PlanConfig, arm_spheres, make_planner
 from deploy.robot.workspace import load_workspace
 from sim.suction.cup import CupSpec
@@ -35,19 +34,9 @@ def link_surfaces(urdf, spacing: float) -> dict[str, np.ndarray]:
     out = {}
     for name in ARM_SPHERES:
         link = next(ln for ln in root.iter("link") if ln.get("name") == name)
-        surf = []
-        for col in link.iter("collision"):
-            mesh_el = col.find("geometry/mesh")
-            if mesh_el is None:
-                continue
-            mesh = trimesh.load(mesh_el.get("filename"), force="mesh")
-            p, _ = trimesh.sample.sample_surface(
-                mesh, max(200, int(mesh.area / spacing**2)), seed=0
-            )
-            o = _origin(col.find("origin"))
-            surf.append(p @ o[:3, :3].T + o[:3, 3])
-        if surf:
-            out[name] = np.concatenate(surf)
+        local = link_surface(link, spacing, seed=0, least=200)
+        if local is not None:
+            out[name] = local
     return out
 
 

@@ -53,6 +53,25 @@ def _motion(kind: str, axis: np.ndarray, q: float) -> np.ndarray:
     return m
 
 
+def link_surface(link, spacing: float = SPACING, seed: int = 0, least: int = 50):
+    """(P, 3) points about ``spacing`` m apart (random, seeded; at least ``least`` per
+    mesh) on the collision meshes of a URDF ``<link>`` element, in the link's frame; None
+    where it has no collision mesh (primitive shapes are not sampled)."""
+    import trimesh
+
+    surf = []
+    for col in link.iter("collision"):
+        mesh_el = col.find("geometry/mesh")
+        if mesh_el is None:
+            continue
+        mesh = trimesh.load(mesh_el.get("filename"), force="mesh")
+        n = max(least, int(mesh.area / spacing**2))
+        p, _ = trimesh.sample.sample_surface(mesh, n, seed=seed)
+        o = _origin(col.find("origin"))
+        surf.append(p @ o[:3, :3].T + o[:3, 3])
+    return np.concatenate(surf) if surf else None
+
+
 @dataclass(frozen=True)
 class RobotBody:
     """Sampled body points per carrying chain link (in that link's frame), with the name
@@ -63,8 +82,6 @@ class RobotBody:
 
     @classmethod
     def from_urdf(cls, urdf: Path, links: dict[str, BodyLink], seed: int = 0) -> RobotBody:
-        import trimesh
-
         root = ET.parse(urdf).getroot()
         by_child = {j.find("child").get("link"): j for j in root.iter("joint")}
         pts: dict[str, list[np.ndarray]] = {}
@@ -73,20 +90,9 @@ class RobotBody:
             link = next((ln for ln in root.iter("link") if ln.get("name") == name), None)
             if link is None:
                 raise ValueError(f"body link {name!r} is not in {urdf}")
-            surf = []
-            for col in link.iter("collision"):
-                mesh_el = col.find("geometry/mesh")
-                if mesh_el is None:
-                    continue
-                mesh = trimesh.load(mesh_el.get("filename"), force="mesh")
-                n = max(50, int(mesh.area / SPACING**2))
-                p, _ = trimesh.sample.sample_surface(mesh, n, seed=seed)
-                surf.append(
-                    p @ _origin(col.find("origin"))[:3, :3].T + _origin(col.find("origin"))[:3, 3]
-                )
-            if not surf:
+            local = link_surface(link, SPACING, seed)
+            if local is None:
                 continue
-            local = np.concatenate(surf)
             parent = spec.parent or name
             chain, cur = [], name  # joints from the parent down to the link
             while cur != parent:
