@@ -32,16 +32,19 @@ velocity_scale: 0.6      # fraction of the velocity limits the planner uses
 continuous_slack: 0.25   # rad a continuous joint may go beyond +-pi (tracking overshoot)
 start_tolerance: 0.05    # rad/m a trajectory's first point may be from the current state
 tuck: [0.38, 1.32, 1.40, -0.20, 1.72, 0.0, 1.66, 0.0]  # arm folded beside the body
-# coarse arm model for collision checks against the cloud: per link, sphere centres along
-# the link's x axis (links' origins sit on the joint axes) and one radius
-collision_spheres:
-  shoulder_lift_link: {offsets: [0.05, 0.12, 0.19], radius: 0.065}
-  upperarm_roll_link: {offsets: [0.0, 0.07, 0.13], radius: 0.06}
-  elbow_flex_link:    {offsets: [0.05, 0.12, 0.19], radius: 0.06}
-  forearm_roll_link:  {offsets: [0.0, 0.06, 0.12], radius: 0.055}
-  wrist_flex_link:    {offsets: [0.03, 0.09], radius: 0.05}
-  wrist_roll_link:    {offsets: [0.0], radius: 0.045}
-  gripper_link:       {offsets: [0.02, 0.05, 0.08, 0.11], radius: 0.022}
+# the arm's collision model, checked against the cloud, the table, the bin and the body:
+# per link, spheres [x, y, z, radius] in the link's frame (m). Fitted to the URDF
+# collision meshes: every surface point within 6 mm of a sphere, no sphere more than 2 cm
+# past the surface nearest its centre (benchmarks/bench_arm_cover.py measures it). The
+# suction tool is a cylinder (r 2 cm), not a mesh: four spheres on its axis, 2 mm over it
+collision_spheres:  # fitted by scripts/fit_arm_spheres.py --tol 0.006 --overshoot 0.02 --min-radius 0.025
+  shoulder_lift_link: [[0.1125, 0.0055, -0.0022, 0.0725], [0.0075, 0.0255, -0.0022, 0.0641], [0.0425, 0.0205, 0.0078, 0.0687], [-0.0125, 0.0305, 0.0028, 0.0600], [0.1175, 0.0005, -0.0022, 0.0703], [-0.0375, 0.0555, -0.0372, 0.0270], [-0.0225, 0.0405, 0.0178, 0.0500]]
+  upperarm_roll_link: [[0.0095, -0.0030, 0.0005, 0.0714], [0.1245, -0.0280, 0.0005, 0.0625], [0.0445, -0.0130, 0.0005, 0.0711], [-0.0055, 0.0020, 0.0005, 0.0625], [0.1295, -0.0330, -0.0045, 0.0576]]
+  elbow_flex_link: [[0.1105, 0.0055, 0.0005, 0.0715], [0.0155, 0.0255, 0.0005, 0.0640], [-0.0245, 0.0405, 0.0005, 0.0474], [0.0255, 0.0255, -0.0045, 0.0650], [0.1105, -0.0045, 0.0005, 0.0657]]
+  forearm_roll_link: [[0.0205, -0.0145, 0.0005, 0.0689], [0.1005, -0.0495, 0.0005, 0.0564], [0.1305, -0.0595, 0.0005, 0.0475], [0.0105, 0.0005, 0.0005, 0.0616], [0.0205, -0.0295, 0.0105, 0.0573], [0.0905, -0.0545, -0.0195, 0.0524]]
+  wrist_flex_link: [[0.0605, 0.0035, 0.0005, 0.0715], [0.0005, 0.0035, 0.0005, 0.0714], [-0.0045, 0.0185, 0.0005, 0.0673], [-0.0045, -0.0415, -0.0395, 0.0321]]
+  wrist_roll_link: [[-0.0005, 0.0006, -0.0145, 0.0402], [-0.0005, -0.0094, 0.0205, 0.0400], [-0.0055, 0.0306, 0.0055, 0.0376], [-0.0155, -0.0394, -0.0145, 0.0279], [-0.0155, 0.0056, -0.0445, 0.0274]]
+  gripper_link: [[0.0200, 0.0000, 0.0000, 0.0220], [0.0500, 0.0000, 0.0000, 0.0220], [0.0800, 0.0000, 0.0000, 0.0220], [0.1100, 0.0000, 0.0000, 0.0220]]
 # the body the arm's spheres must clear (self-collision beyond the arm's own links): the
 # URDF collision meshes of these links, sampled every ~1 cm on their surfaces; links not in
 # the planned chain (the head) ride on the chain link named as parent, at the joint positions given

@@ -53,23 +53,35 @@ def _motion(kind: str, axis: np.ndarray, q: float) -> np.ndarray:
     return m
 
 
+def link_mesh(link):
+    """The collision meshes of a URDF ``<link>`` element as one :class:`trimesh.Trimesh` in
+    the link's frame, or None where it has none (primitive shapes are not meshes)."""
+    import trimesh
+
+    parts = []
+    for col in link.iter("collision"):
+        mesh_el = col.find("geometry/mesh")
+        if mesh_el is None:
+            continue
+        mesh = trimesh.load(mesh_el.get("filename"), force="mesh")
+        parts.append(mesh.apply_transform(_origin(col.find("origin"))))
+    if not parts:
+        return None
+    return parts[0] if len(parts) == 1 else trimesh.util.concatenate(parts)
+
+
 def link_surface(link, spacing: float = SPACING, seed: int = 0, least: int = 50):
     """(P, 3) points about ``spacing`` m apart (random, seeded; at least ``least`` per
     mesh) on the collision meshes of a URDF ``<link>`` element, in the link's frame; None
     where it has no collision mesh (primitive shapes are not sampled)."""
     import trimesh
 
-    surf = []
-    for col in link.iter("collision"):
-        mesh_el = col.find("geometry/mesh")
-        if mesh_el is None:
-            continue
-        mesh = trimesh.load(mesh_el.get("filename"), force="mesh")
-        n = max(least, int(mesh.area / spacing**2))
-        p, _ = trimesh.sample.sample_surface(mesh, n, seed=seed)
-        o = _origin(col.find("origin"))
-        surf.append(p @ o[:3, :3].T + o[:3, 3])
-    return np.concatenate(surf) if surf else None
+    mesh = link_mesh(link)
+    if mesh is None:
+        return None
+    n = max(least, int(mesh.area / spacing**2))
+    p, _ = trimesh.sample.sample_surface(mesh, n, seed=seed)
+    return p
 
 
 @dataclass(frozen=True)

@@ -34,9 +34,14 @@ from deploy.types import JointTrajectory
 from sim.errors import ConfigError
 from sim.suction.cup import CupSpec
 
-#: link -> (sphere offsets along the link's x axis (m), radius (m)): the description's
-#: coarse arm model for collision checks against the cloud
+#: link -> its spheres (x, y, z, radius) in the link's frame (m): the description's arm
+#: model for collision checks, fitted to the URDF collision meshes
+#: (:mod:`deploy.planning.spheres`)
 ARM_SPHERES = FETCH.collision_spheres
+#: the link of each arm sphere, in :func:`arm_spheres` order
+SPHERE_LINKS = [ln for ln, sph in ARM_SPHERES.items() for _ in sph]
+_SPHERE_LOCAL = np.array([s[:3] for sph in ARM_SPHERES.values() for s in sph], float)
+_SPHERE_RADIUS = np.array([s[3] for sph in ARM_SPHERES.values() for s in sph], float)
 
 
 @dataclass(frozen=True)
@@ -162,10 +167,9 @@ def _self_pairs() -> tuple[np.ndarray, np.ndarray, list[str]]:
     link and its neighbours overlap at their joints by construction), and the spheres'
     link names."""
     links = list(ARM_SPHERES)
-    names = [ln for ln, (offs, _) in ARM_SPHERES.items() for _ in offs]
-    li = np.array([links.index(n) for n in names])
+    li = np.array([links.index(n) for n in SPHERE_LINKS])
     i, j = np.nonzero(np.triu(np.abs(li[:, None] - li[None]) >= 2))
-    return i, j, names
+    return i, j, SPHERE_LINKS
 
 
 SELF_I, SELF_J, SELF_NAMES = _self_pairs()
@@ -188,13 +192,9 @@ def self_collision(c: np.ndarray, r: np.ndarray, slack: float = 0.0) -> str | No
 def arm_spheres(kin, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(N,S,3) world centres and (N,S) radii of the arm's collision spheres at q (N,8)."""
     poses = kin.link_poses(q)
-    cs, rs = [], []
-    for link, (offs, r) in ARM_SPHERES.items():
-        m = poses[link]
-        for o in offs:
-            cs.append(m[:, :3, 3] + o * m[:, :3, 0])
-            rs.append(np.full(len(q), r))
-    return np.stack(cs, axis=1), np.stack(rs, axis=1)
+    m = np.stack([poses[ln] for ln in SPHERE_LINKS], axis=1)  # (N,S,4,4)
+    c = np.einsum("nsij,sj->nsi", m[..., :3, :3], _SPHERE_LOCAL) + m[..., :3, 3]
+    return c, np.tile(_SPHERE_RADIUS, (len(c), 1))
 
 
 def body_collision(kin, q: np.ndarray, c: np.ndarray, r: np.ndarray) -> str | None:
@@ -211,9 +211,6 @@ def body_collision(kin, q: np.ndarray, c: np.ndarray, r: np.ndarray) -> str | No
     n, k = np.argwhere(gap < 0)[0]
     return f"{SPHERE_LINKS[k]} would hit the robot's {part[n, k]} (self-collision)"
 
-
-#: the link of each arm sphere, in :func:`arm_spheres` order
-SPHERE_LINKS = [ln for ln, (offs, _) in ARM_SPHERES.items() for _ in offs]
 
 
 def spaced(moved: np.ndarray, step: float) -> np.ndarray:
@@ -546,7 +543,7 @@ class Planner:
         moved = np.r_[0.0, np.linalg.norm(np.diff(c, axis=0), axis=-1).max(axis=1)]
         idx = spaced(moved, self.cfg.check_step)
         q, c, r = traj.positions[idx], c[idx], r[idx]
-        names = [ln for ln, (offs, _) in ARM_SPHERES.items() for _ in offs]
+        names = SPHERE_LINKS
         why = self_collision(c, r) or body_collision(self.kin, q, c, r)
         if why is not None:
             return why

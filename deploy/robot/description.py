@@ -78,8 +78,8 @@ class RobotDescription:
     continuous_slack: float  #: rad a continuous joint may be beyond +-pi in a trajectory
     start_tolerance: float  #: a trajectory's first point may be this far from the state
     tuck: tuple[float, ...]  #: arm joints folded beside the body
-    #: link -> (sphere centres along the link's x axis, radius), all m
-    collision_spheres: dict[str, tuple[tuple[float, ...], float]]
+    #: link -> its collision spheres, each (x, y, z, radius) in the link's frame, m
+    collision_spheres: dict[str, tuple[tuple[float, float, float, float], ...]]
     #: link -> how its collision mesh is placed for the arm's body check
     body_links: dict[str, BodyLink] = field(default_factory=dict)
     source: str = ""  #: the file it was read from
@@ -178,14 +178,17 @@ def parse_description(data: Any, source: str = "<description>") -> RobotDescript
     if len(tuck) != len(arm):
         raise DescriptionError(f"{source}: tuck has {len(tuck)} values for {len(arm)} arm joints")
     spheres = {}
-    for link, s in (_section(data, "collision_spheres", source) or {}).items():
-        if not isinstance(s, dict) or set(s) != {"offsets", "radius"}:
-            raise DescriptionError(f"{source}: collision_spheres.{link} needs offsets and radius")
-        offs = tuple(_number(f"{source}: collision_spheres.{link}", o, False) for o in s["offsets"])
-        spheres[str(link)] = (
-            offs,
-            _number(f"{source}: collision_spheres.{link}.radius", s["radius"]),
-        )
+    for link, rows in (_section(data, "collision_spheres", source) or {}).items():
+        where = f"{source}: collision_spheres.{link}"
+        if not isinstance(rows, list) or not rows:
+            raise DescriptionError(f"{where} needs a list of spheres [x, y, z, radius]")
+        sph = []
+        for i, row in enumerate(rows):
+            if not isinstance(row, list) or len(row) != 4:
+                raise DescriptionError(f"{where}[{i}] must be [x, y, z, radius] (m), got {row!r}")
+            *xyz, r = row
+            sph.append((*(_number(f"{where}[{i}]", v, False) for v in xyz), _number(f"{where}[{i}] radius", r)))
+        spheres[str(link)] = tuple(sph)
     body = {
         str(link): _body_link(f"{source}: body_links.{link}", v)
         for link, v in (data.get("body_links") or {}).items()

@@ -1,0 +1,99 @@
+"""Fitting collision spheres to a link's collision mesh.
+
+The planner checks the arm as spheres against the cloud (a KD-tree query per sphere); the
+spheres were once a few per link on the link's x axis, sized by hand, and left a third of
+the shoulder's, forearm's and wrist's URDF collision surface more than the 1 cm clearance
+outside them (``benchmarks/bench_arm_cover.py``): a forearm struck the bin's rim at 281 N on
+a path whose spheres cleared the rim's points by 9 mm.
+
+:func:`fit_spheres` covers the mesh's surface: every surface sample ends within ``tol`` of
+some sphere, and no sphere reaches more than ``overshoot`` past the surface nearest its
+centre (each sphere's radius is its centre's distance to the surface plus ``overshoot``).
+Centres are drawn from a grid inside the (watertight) mesh, and picked greedily, each the
+one covering most of what is left uncovered (the classic greedy set cover). Written here
+because no maintained Python package fits sphere sets to meshes (cuRobo's fitter needs
+CUDA and a GPU; the sphere-tree tools of Bradshaw and O'Sullivan are C++ programs of 2004).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from sim.errors import ConfigError
+
+
+def fit_spheres(
+    mesh,
+    tol: float = 0.004,
+    overshoot: float = 0.01,
+    min_radius: float = 0.025,
+    grid: float = 0.005,
+    spacing: float = 0.003,
+    seed: int = 0,
+) -> np.ndarray:
+    """(K, 4) spheres ``[x, y, z, radius]`` (m, the mesh's frame) whose union holds every
+    point of ``mesh``'s surface within ``tol``, each reaching at most ``overshoot`` past
+    the surface nearest its centre and at least ``min_radius`` in radius (the planner's
+    check step must stay under the smallest). ``mesh``: a watertight :class:`trimesh.Trimesh`;
+    ``grid``: m between candidate centres; ``spacing``: m between the surface samples the
+    cover is judged on."""
+    import trimesh
+
+    if not mesh.is_watertight:
+        raise ConfigError(
+            "fit_spheres needs a watertight mesh (its inside picks the centres); "
+            "repair it first (trimesh.repair.fill_holes) or give the link a convex hull"
+        )
+    n = max(500, int(mesh.area / spacing**2))
+    surface, _ = trimesh.sample.sample_surface(mesh, n, seed=seed)
+    lo, hi = mesh.bounds
+    axes = [np.arange(a + grid / 2, b, grid) for a, b in zip(lo, hi, strict=True)]
+    cand = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
+    cand = cand[mesh.contains(cand)]
+    depth, _ = cKDTree(surface).query(cand)
+    radius = depth + overshoot
+    keep = radius >= min_radius
+    if not keep.any():
+        raise ConfigError(
+            f"no point inside the mesh is {min_radius - overshoot:.3f} m from its surface: "
+            f"lower min_radius ({min_radius} m) or raise overshoot ({overshoot} m)"
+        )
+    cand, radius = cand[keep], radius[keep]
+    covers = cKDTree(surface).query_ball_point(cand, radius + tol)
+    cover = np.zeros((len(cand), len(surface)), bool)
+    for i, idx in enumerate(covers):
+        cover[i, idx] = True
+    left = np.ones(len(surface), bool)
+    chosen = []
+    while left.any():
+        gain = cover[:, left].sum(axis=1)
+        best = int(np.argmax(gain))
+        if gain[best] == 0:
+            worst = float(np.max(np.linalg.norm(surface[left] - cand.mean(axis=0), axis=1)))
+            raise ConfigError(
+                f"{left.sum()} surface points (up to {worst:.3f} m from the centre) lie where "
+                f"no sphere of radius >= {min_radius} m fits inside the mesh: lower min_radius "
+                "or raise overshoot"
+            )
+        chosen.append(best)
+        left &= ~cover[best]
+    # a sphere picked early can end up covering only what later ones cover too
+    chosen = _prune(cover, chosen)
+    return np.column_stack([cand[chosen], radius[chosen]])
+
+
+def _prune(cover: np.ndarray, chosen: list[int]) -> list[int]:
+    """``chosen`` without the spheres whose points all others cover (smallest gain first)."""
+    kept = list(chosen)
+    for i in sorted(chosen, key=lambda k: cover[k].sum()):
+        rest = [k for k in kept if k != i]
+        if rest and not (cover[i] & ~cover[rest].any(axis=0)).any():
+            kept = rest
+    return kept
+
+
+def outside(points: np.ndarray, spheres: np.ndarray) -> np.ndarray:
+    """(P,) how far (m) each point lies outside the union of ``spheres`` (K, 4); <= 0 inside."""
+    d = np.linalg.norm(points[:, None] - spheres[None, :, :3], axis=2) - spheres[None, :, 3]
+    return d.min(axis=1)

@@ -1,0 +1,62 @@
+"""The arm's collision spheres: the fitter covers a mesh within its tolerance without
+reaching past the bound it is given, and the description's spheres cover the arm's URDF
+collision meshes (the hand-set spheres before them left up to 6 cm of the shoulder out)."""
+
+from __future__ import annotations
+
+import xml.etree.ElementTree as ET
+
+import numpy as np
+import pytest
+import trimesh
+from scipy.spatial import cKDTree
+
+from deploy.planning.body import link_mesh, link_surface
+from deploy.planning.planner import ARM_SPHERES, PlanConfig
+from deploy.planning.spheres import fit_spheres, outside
+from deploy.robot.fetch_model import suction_fetch
+from sim.errors import ConfigError
+from sim.suction.cup import load_cup
+
+
+def test_the_fit_covers_a_box_within_tol_and_reaches_no_further_than_the_overshoot():
+    box = trimesh.creation.box(extents=(0.24, 0.10, 0.08))
+    tol, over = 0.004, 0.01
+    sph = fit_spheres(box, tol=tol, overshoot=over, min_radius=0.02, grid=0.005)
+    surface, _ = trimesh.sample.sample_surface(box, 20000, seed=7)  # not the fit's samples
+    assert outside(surface, sph).max() <= tol + 0.002  # between the fit's samples
+    depth = (np.array([0.12, 0.05, 0.04]) - np.abs(sph[:, :3])).min(axis=1)  # to the nearest face
+    assert np.all(sph[:, 3] <= depth + over + 0.003)  # the fit's surface samples are ~3 mm apart
+    assert np.all(sph[:, 3] >= 0.02)
+    # a tighter cover needs more spheres
+    assert len(fit_spheres(box, tol=0.002, overshoot=over, min_radius=0.02)) > len(sph)
+
+
+def test_the_fit_refuses_an_open_mesh_and_a_radius_that_cannot_fit():
+    box = trimesh.creation.box(extents=(0.2, 0.1, 0.1))
+    open_box = trimesh.Trimesh(box.vertices, box.faces[:-2], process=False)
+    with pytest.raises(ConfigError, match="watertight"):
+        fit_spheres(open_box)
+    with pytest.raises(ConfigError, match="lower min_radius"):
+        fit_spheres(box, overshoot=0.005, min_radius=0.08)
+
+
+def test_the_described_spheres_cover_every_arm_mesh_within_the_clearance():
+    root = ET.parse(suction_fetch(load_cup()).urdf).getroot()
+    clearance = PlanConfig().clearance
+    checked = 0
+    for name, spheres in ARM_SPHERES.items():
+        link = next(ln for ln in root.iter("link") if ln.get("name") == name)
+        mesh = link_mesh(link)
+        if mesh is None:
+            continue
+        pts = link_surface(link, 0.005, seed=3, least=200)
+        out = outside(pts, np.array(spheres))
+        # within the 6 mm the spheres were fitted to, and so within the clearance
+        assert out.max() < 0.0075 < clearance, name
+        # and no sphere is more than its 2 cm fit bound (plus sampling) past the surface
+        # nearest its centre
+        d, _ = cKDTree(pts).query(np.array(spheres)[:, :3])
+        assert np.all(np.array(spheres)[:, 3] <= d + 0.02 + 0.004), name
+        checked += 1
+    assert checked == 6  # shoulder lift to wrist roll; the tool is a cylinder
