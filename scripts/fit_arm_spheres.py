@@ -18,7 +18,6 @@ from deploy.planning.spheres import fit_spheres
 from deploy.robot.fetch_model import FETCH, suction_fetch
 from sim.suction.cup import CupSpec
 
-
 #: the arm's links the planner checks: from the shoulder out (the shoulder pan link sits
 #: on the torso, inside the body check's reach of it)
 LINKS = (

@@ -212,7 +212,6 @@ def body_collision(kin, q: np.ndarray, c: np.ndarray, r: np.ndarray) -> str | No
     return f"{SPHERE_LINKS[k]} would hit the robot's {part[n, k]} (self-collision)"
 
 
-
 def spaced(moved: np.ndarray, step: float) -> np.ndarray:
     """Indices of samples no more than about ``step`` apart, given how far each sample moved
     from the one before (``moved[0]`` = 0): the first, the last, and each where the

@@ -187,7 +187,12 @@ def parse_description(data: Any, source: str = "<description>") -> RobotDescript
             if not isinstance(row, list) or len(row) != 4:
                 raise DescriptionError(f"{where}[{i}] must be [x, y, z, radius] (m), got {row!r}")
             *xyz, r = row
-            sph.append((*(_number(f"{where}[{i}]", v, False) for v in xyz), _number(f"{where}[{i}] radius", r)))
+            sph.append(
+                (
+                    *(_number(f"{where}[{i}]", v, False) for v in xyz),
+                    _number(f"{where}[{i}] radius", r),
+                )
+            )
         spheres[str(link)] = tuple(sph)
     body = {
         str(link): _body_link(f"{source}: body_links.{link}", v)

@@ -98,7 +98,8 @@ def test_a_bad_description_names_its_key(tmp_path):
         parse_description(dict(data, tuck=[0, 0, 0]), "x")
     sph = dict(data["collision_spheres"], wrist_roll_link=[[0.0, 0.0, 0.045]])
     with pytest.raises(
-        DescriptionError, match=r"collision_spheres.wrist_roll_link\[0\] must be \[x, y, z, radius\]"
+        DescriptionError,
+        match=r"collision_spheres.wrist_roll_link\[0\] must be \[x, y, z, radius\]",
     ):
         parse_description(dict(data, collision_spheres=sph), "x")
     sph = dict(data["collision_spheres"], wrist_roll_link=[[0.0, 0.0, 0.0, 0.0]])
