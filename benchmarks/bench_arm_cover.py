@@ -17,8 +17,8 @@ past its mesh (worst and median over points on the spheres' union outside the me
 
 The spheres on the links' x axes set by hand until 2026-12-25 (19 in all): 19-37 % of the
 shoulder's to wrist's surface more than 1 cm out, worst 60 mm; reach past the meshes up
-to 84 mm. The fitted ones (``scripts/fit_arm_spheres.py``, 36): worst 6 mm out, reach up
-to 20 mm.
+to 84 mm. The fitted ones (``scripts/fit_arm_spheres.py``, 38): worst 8 mm out, reach up
+to 15 mm.
 """
 
 from __future__ import annotations

@@ -2,7 +2,7 @@
 ``collision_spheres`` block of ``deploy/assets/fetch_suction.yaml``
 (:func:`deploy.planning.spheres.fit_spheres`; ~40 s on 2 cores).
 
-    .venv/bin/python scripts/fit_arm_spheres.py [--tol 0.006] [--overshoot 0.02]
+    .venv/bin/python scripts/fit_arm_spheres.py [--tol 0.008] [--overshoot 0.015]
 
 Links whose collision is a primitive (the suction tool's cylinder) keep the spheres the
 description gives them. ``benchmarks/bench_arm_cover.py`` measures the result.
@@ -33,8 +33,8 @@ LINKS = (
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--tol", type=float, default=0.006, help="m a surface point may be outside")
-    ap.add_argument("--overshoot", type=float, default=0.02, help="m past the nearest surface")
+    ap.add_argument("--tol", type=float, default=0.008, help="m a surface point may be outside")
+    ap.add_argument("--overshoot", type=float, default=0.015, help="m past the nearest surface")
     ap.add_argument("--min-radius", type=float, default=0.025, help="m, the smallest sphere")
     ap.add_argument("--links", nargs="+", default=list(LINKS), help="the links modelled")
     a = ap.parse_args()

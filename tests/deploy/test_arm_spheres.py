@@ -52,11 +52,11 @@ def test_the_described_spheres_cover_every_arm_mesh_within_the_clearance():
             continue
         pts = link_surface(link, 0.005, seed=3, least=200)
         out = outside(pts, np.array(spheres))
-        # within the 6 mm the spheres were fitted to, and so within the clearance
-        assert out.max() < 0.0075 < clearance, name
-        # and no sphere is more than its 2 cm fit bound (plus sampling) past the surface
+        # within the 8 mm the spheres were fitted to, and so within the clearance
+        assert out.max() < 0.0095 < clearance, name
+        # and no sphere is more than its 1.5 cm fit bound (plus sampling) past the surface
         # nearest its centre
         d, _ = cKDTree(pts).query(np.array(spheres)[:, :3])
-        assert np.all(np.array(spheres)[:, 3] <= d + 0.02 + 0.004), name
+        assert np.all(np.array(spheres)[:, 3] <= d + 0.015 + 0.004), name
         checked += 1
     assert checked == 6  # shoulder lift to wrist roll; the tool is a cylinder
