@@ -45,6 +45,12 @@ collision_spheres:  # fitted by scripts/fit_arm_spheres.py --tol 0.008 --oversho
   wrist_flex_link: [[0.0605, -0.0015, 0.0005, 0.0665], [0.0005, 0.0085, 0.0005, 0.0664], [0.0005, -0.0015, 0.0005, 0.0664], [0.0605, 0.0085, 0.0005, 0.0665], [-0.0095, 0.0335, -0.0145, 0.0486], [0.0655, -0.0115, -0.0095, 0.0570]]
   wrist_roll_link: [[-0.0005, 0.0206, -0.0095, 0.0350], [-0.0055, -0.0144, -0.0295, 0.0325], [-0.0055, 0.0106, 0.0305, 0.0327], [-0.0055, -0.0294, 0.0105, 0.0326], [-0.0105, 0.0206, 0.0005, 0.0275], [-0.0105, -0.0044, -0.0395, 0.0273]]
   gripper_link: [[0.0200, 0.0000, 0.0000, 0.0220], [0.0500, 0.0000, 0.0000, 0.0220], [0.0800, 0.0000, 0.0000, 0.0220], [0.1100, 0.0000, 0.0000, 0.0220]]
+self_collision_ignore:  # links two apart whose meshes stayed 0.01 m apart or more over 20000 random joint positions (scripts/fit_arm_spheres.py)
+  - [shoulder_lift_link, elbow_flex_link]  # closest 58 mm
+  - [upperarm_roll_link, forearm_roll_link]  # closest 44 mm
+  - [elbow_flex_link, wrist_flex_link]  # closest 53 mm
+  - [forearm_roll_link, wrist_roll_link]  # closest 16 mm
+# the closest pairs: shoulder_lift_link - gripper_link -19 mm, forearm_roll_link - wrist_roll_link 16 mm, shoulder_lift_link - wrist_roll_link 34 mm, upperarm_roll_link - forearm_roll_link 44 mm
 # the body the arm's spheres must clear (self-collision beyond the arm's own links): the
 # URDF collision meshes of these links, sampled every ~1 cm on their surfaces; links not in
 # the planned chain (the head) ride on the chain link named as parent, at the joint positions given

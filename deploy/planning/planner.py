@@ -164,11 +164,15 @@ class CollisionScene:
 
 def _self_pairs() -> tuple[np.ndarray, np.ndarray, list[str]]:
     """Index pairs of the arm's spheres on links two or more apart along the chain (a
-    link and its neighbours overlap at their joints by construction), and the spheres'
-    link names."""
+    link and its neighbours overlap at their joints by construction), less the link pairs
+    the description ignores, and the spheres' link names."""
     links = list(ARM_SPHERES)
     li = np.array([links.index(n) for n in SPHERE_LINKS])
-    i, j = np.nonzero(np.triu(np.abs(li[:, None] - li[None]) >= 2))
+    ok = np.abs(li[:, None] - li[None]) >= 2
+    for a, b in FETCH.self_collision_ignore:
+        ia, ib = links.index(a), links.index(b)
+        ok &= ~(((li[:, None] == ia) & (li[None] == ib)) | ((li[:, None] == ib) & (li[None] == ia)))
+    i, j = np.nonzero(np.triu(ok))
     return i, j, SPHERE_LINKS
 
 
@@ -177,10 +181,11 @@ SELF_I, SELF_J, SELF_NAMES = _self_pairs()
 
 def self_collision(c: np.ndarray, r: np.ndarray, slack: float = 0.0) -> str | None:
     """Why the arm hits itself at any of the sampled configurations (sphere centres ``c``
-    (N,S,3), radii ``r`` (N,S)), or None. Only the arm's own links are modelled: its
-    spheres against those of links two or more apart (mplib checks the whole robot's
-    meshes; the torso, base and head are not in this model yet). On 15,306 configurations
-    of logged bin plans no such pair overlapped, nor at the tuck and rest poses."""
+    (N,S,3), radii ``r`` (N,S)), or None: the spheres of links two or more apart along the
+    chain, but for the pairs the description ignores (the body is :func:`body_collision`'s).
+    The fitted spheres of the forearm and the wrist roll overlapped in 231 of 2,125
+    stretches of 50 configurations of logged level-2 plans, though the two meshes stay 16
+    mm apart or more over the joint limits (``scripts/fit_arm_spheres.py``)."""
     d = np.linalg.norm(c[:, SELF_I] - c[:, SELF_J], axis=-1)
     hit = d < r[:, SELF_I] + r[:, SELF_J] - slack
     if not hit.any():

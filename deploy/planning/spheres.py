@@ -97,3 +97,33 @@ def outside(points: np.ndarray, spheres: np.ndarray) -> np.ndarray:
     """(P,) how far (m) each point lies outside the union of ``spheres`` (K, 4); <= 0 inside."""
     d = np.linalg.norm(points[:, None] - spheres[None, :, :3], axis=2) - spheres[None, :, 3]
     return d.min(axis=1)
+
+
+def closest_approach(
+    kin, surfaces: dict[str, np.ndarray], bounds: np.ndarray, n: int = 3000, seed: int = 0
+) -> dict[tuple[str, str], float]:
+    """(link a, link b) -> the least distance (m) between their surfaces over ``n`` random
+    joint positions within ``bounds`` (8, 2) (seeded), for links two or more apart in
+    ``surfaces`` (link -> (P, 3) points in its frame, chain order; a link given as
+    (P, 4) rows [x, y, z, radius] is its spheres). The pairs that stay apart need no
+    self-collision check: MoveIt's setup assistant disables such "never in collision"
+    pairs the same way, by sampling."""
+    rng = np.random.default_rng(seed)
+    q = rng.uniform(bounds[:, 0], bounds[:, 1], (n, len(bounds)))
+    poses = kin.link_poses(q)
+    links = list(surfaces)
+    out = {}
+    for a_i, a in enumerate(links):
+        sa = surfaces[a]
+        tree, ra = cKDTree(sa[:, :3]), (sa[:, 3] if sa.shape[1] == 4 else np.zeros(len(sa)))
+        for b in links[a_i + 2 :]:
+            sb = surfaces[b]
+            rb = sb[:, 3] if sb.shape[1] == 4 else np.zeros(len(sb))
+            ma, mb = poses[a], poses[b]
+            rot = np.einsum("nji,njk->nik", ma[:, :3, :3], mb[:, :3, :3])
+            off = np.einsum("nji,nj->ni", ma[:, :3, :3], mb[:, :3, 3] - ma[:, :3, 3])
+            pts = np.einsum("nij,pj->npi", rot, sb[:, :3]) + off[:, None]
+            d, k = tree.query(pts.reshape(-1, 3))
+            gap = d - ra[k] - np.tile(rb, n)
+            out[(a, b)] = float(gap.min())
+    return out

@@ -82,6 +82,9 @@ class RobotDescription:
     collision_spheres: dict[str, tuple[tuple[float, float, float, float], ...]]
     #: link -> how its collision mesh is placed for the arm's body check
     body_links: dict[str, BodyLink] = field(default_factory=dict)
+    #: pairs of arm links two apart whose spheres are not checked against each other:
+    #: their meshes cannot meet within the joint limits, though their spheres can
+    self_collision_ignore: tuple[tuple[str, str], ...] = ()
     source: str = ""  #: the file it was read from
 
     def limits(self, names: tuple[str, ...] | list[str] | None = None):
@@ -198,6 +201,14 @@ def parse_description(data: Any, source: str = "<description>") -> RobotDescript
         str(link): _body_link(f"{source}: body_links.{link}", v)
         for link, v in (data.get("body_links") or {}).items()
     }
+    pairs = []
+    for i, pair in enumerate(data.get("self_collision_ignore") or []):
+        if not isinstance(pair, list) or len(pair) != 2 or not set(pair) <= set(spheres):
+            raise DescriptionError(
+                f"{source}: self_collision_ignore[{i}] must be two links of collision_spheres, "
+                f"got {pair!r}"
+            )
+        pairs.append((str(pair[0]), str(pair[1])))
     floor = _number(f"{source}: torso_floor", _section(data, "torso_floor", source), False)
     desc = RobotDescription(
         str(data.get("name", Path(source).stem)),
@@ -212,6 +223,7 @@ def parse_description(data: Any, source: str = "<description>") -> RobotDescript
         tuck,
         spheres,
         body,
+        tuple(pairs),
         source,
     )
     lim = desc.limits()
