@@ -1,6 +1,6 @@
 """The robot's own body (base, torso, head) for the arm's self-collision check.
 
-mplib checks the arm against the whole robot's meshes; our arm is a chain of spheres
+mplib checks the arm against the whole robot's meshes; our arm is spheres fitted to its meshes
 (:data:`deploy.planning.planner.ARM_SPHERES`), so the body is kept as what it is in the
 URDF: the collision meshes of the links the description names (``body_links``), sampled
 about every centimetre on their surfaces and held in one KD-tree per chain link that
@@ -135,7 +135,7 @@ class RobotBody:
         """(N, S) clearance (m, negative: overlap; inf: not checked) of spheres ``c``
         (N,S,3), ``r`` (N,S) from the body, and the body link nearest each; a carrying
         link is checked against the spheres of links three or more along ``chain`` from
-        it (the shoulder's coarse spheres sit against the torso by construction)."""
+        it (the shoulder sits against the torso by construction)."""
         best = np.full(c.shape[:2], np.inf)
         which = np.full(c.shape[:2], "", dtype=object)
         idx = np.array([chain.index(s) for s in sphere_links])

@@ -60,3 +60,30 @@ def test_the_described_spheres_cover_every_arm_mesh_within_the_clearance():
         assert np.all(np.array(spheres)[:, 3] <= d + 0.015 + 0.004), name
         checked += 1
     assert checked == 6  # shoulder lift to wrist roll; the tool is a cylinder
+
+
+def test_links_whose_spheres_meet_but_meshes_cannot_are_not_a_self_collision():
+    from deploy.planning.planner import SPHERE_LINKS, arm_spheres, make_planner, self_collision
+    from deploy.robot.workspace import load_workspace
+
+    planner = make_planner(load_workspace(), load_cup())
+    kin = planner.kin
+    q = np.random.default_rng(0).uniform(*planner.limits.bounds.T, (3000, 8))
+    c, r = arm_spheres(kin, q)
+    names = np.array(SPHERE_LINKS)
+    fa, wr = np.nonzero(names == "forearm_roll_link")[0], np.nonzero(names == "wrist_roll_link")[0]
+    gap = np.linalg.norm(c[:, fa, None] - c[:, None, wr], axis=-1) - r[:, fa, None] - r[:, None, wr]
+    meet = np.nonzero(gap.reshape(len(q), -1).min(axis=1) < 0)[0]
+    assert len(meet) > 0  # the spheres of the two do meet
+    root = ET.parse(kin.urdf).getroot()
+    surf = {
+        n: link_surface(next(ln for ln in root.iter("link") if ln.get("name") == n), 0.005, 0, 200)
+        for n in ("forearm_roll_link", "wrist_roll_link")
+    }
+    for k in meet[:5]:
+        poses = kin.link_poses(q[k : k + 1])
+        w = {n: s @ poses[n][0, :3, :3].T + poses[n][0, :3, 3] for n, s in surf.items()}
+        d, _ = cKDTree(w["forearm_roll_link"]).query(w["wrist_roll_link"])
+        assert d.min() > 0.01  # their meshes are a centimetre apart or more
+        why = self_collision(c[k : k + 1], r[k : k + 1])
+        assert why is None or "wrist_roll_link" not in why or "forearm" not in why

@@ -105,6 +105,10 @@ def test_a_bad_description_names_its_key(tmp_path):
     sph = dict(data["collision_spheres"], wrist_roll_link=[[0.0, 0.0, 0.0, 0.0]])
     with pytest.raises(DescriptionError, match=r"wrist_roll_link\[0\] radius must be > 0"):
         parse_description(dict(data, collision_spheres=sph), "x")
+    with pytest.raises(
+        DescriptionError, match=r"self_collision_ignore\[0\] must be two links of collision_spheres"
+    ):
+        parse_description(dict(data, self_collision_ignore=[["forearm_roll_link", "head"]]), "x")
     with pytest.raises(DescriptionError, match="cannot read"):
         load_description(tmp_path / "missing.yaml")
 
