@@ -13,9 +13,11 @@ Also how far each plannable carry turns the cup's axis away from the lift's (the
 
 Run: .venv/bin/python benchmarks/bench_planning.py [--scenes 1:1000 2:1000] [--per-scene 24]
   [--carry-tilt DEG|off] [--touch M] [--phase-sync on|off] [--walls on|off]
+  [--mesh-check on|off]
 (``--touch 0 --phase-sync off``: the straight segments as planned before 2026-12-25, the
 approach one piece and the joints time-synchronised. ``--walls off``: the bin's walls not
-checked as known geometry, as before 2026-12-25, twelfth session.)
+checked as known geometry, as before 2026-12-25, twelfth session. ``--mesh-check off``: the
+arm's fitted spheres judged alone, without the meshes' narrow phase.)
 """
 
 from __future__ import annotations
@@ -104,8 +106,14 @@ def main() -> None:
     ap.add_argument(
         "--walls", choices=("on", "off"), default="on", help="off: the bin's walls not checked"
     )
+    ap.add_argument(
+        "--mesh-check",
+        choices=("on", "off"),
+        default="on",
+        help="off: the arm's spheres judged alone, without its meshes' narrow phase",
+    )
     args = ap.parse_args()
-    cfg = PlanConfig()
+    cfg = PlanConfig(mesh_check=args.mesh_check == "on")
     if args.carry_tilt is not None:
         tilt = None if args.carry_tilt == "off" else np.radians(float(args.carry_tilt))
         cfg = replace(cfg, carry_tilt=tilt)

@@ -51,6 +51,7 @@ def main() -> None:
 
     root = ET.parse(suction_fetch(CupSpec()).urdf).getroot()
     surfaces, fitted = {}, set()
+    print(f"sphere_tol: {a.tol}  # m the meshes may lie outside the spheres")
     print(
         f"collision_spheres:  # fitted by scripts/fit_arm_spheres.py --tol {a.tol} "
         f"--overshoot {a.overshoot} --min-radius {a.min_radius}"

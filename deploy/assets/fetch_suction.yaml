@@ -37,6 +37,7 @@ tuck: [0.38, 1.32, 1.40, -0.20, 1.72, 0.0, 1.66, 0.0]  # arm folded beside the b
 # collision meshes: every surface point within 8 mm of a sphere, no sphere more than 1.5 cm
 # past the surface nearest its centre (benchmarks/bench_arm_cover.py measures it). The
 # suction tool is a cylinder (r 2 cm), not a mesh: four spheres on its axis, 2 mm over it
+sphere_tol: 0.008  # m the meshes may lie outside the spheres: the planner's narrow phase flags within it
 collision_spheres:  # fitted by scripts/fit_arm_spheres.py --tol 0.008 --overshoot 0.015 --min-radius 0.025
   shoulder_lift_link: [[0.1175, 0.0055, -0.0022, 0.0672], [0.0425, 0.0205, 0.0028, 0.0640], [-0.0175, 0.0305, 0.0078, 0.0550], [-0.0075, 0.0305, -0.0222, 0.0514], [0.1225, -0.0045, 0.0028, 0.0616], [-0.0125, 0.0305, 0.0178, 0.0529]]
   upperarm_roll_link: [[0.0045, -0.0030, 0.0005, 0.0665], [0.1295, -0.0280, 0.0005, 0.0576], [0.0695, -0.0180, 0.0005, 0.0645], [-0.0005, 0.0020, 0.0005, 0.0625]]

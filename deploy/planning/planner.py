@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field
+from functools import lru_cache
 
 import numpy as np
 from ruckig import InputParameter, Result, Ruckig, Synchronization, Trajectory
@@ -88,7 +89,10 @@ class PlanConfig:
     slow: float = 0.25  #: velocity scale on the straight segments
     carry: float = 0.4  #: velocity scale while carrying the object to the drop box
     dt: float = 1.0 / 60.0  #: s between trajectory samples
-    clearance: float = 0.01  #: m between arm spheres and cloud points
+    clearance: float = 0.01  #: m between the arm and cloud points
+    #: the arm's meshes decide where its spheres come within reach of the cloud, the table
+    #: or the bin (:class:`_Confirm`); False: the spheres alone, as before 2026-12-25
+    mesh_check: bool = True
     #: m the arm's spheres (and a carried object) move at most between the samples a
     #: segment is checked at (under the smallest sphere's radius, 2.2 cm)
     check_step: float = 0.015
@@ -140,6 +144,28 @@ class CollisionScene:
         self.points, self.instance = pts[first], inst[first]
         self.tree = cKDTree(self.points) if len(first) else None
 
+    def nearest(
+        self,
+        centres: np.ndarray,
+        bound: float,
+        exclude_instance: int | None = None,
+        exclude_near: tuple[np.ndarray, float] | None = None,
+        k: int = 32,
+    ) -> np.ndarray:
+        """(M,) m from each of ``centres`` to the nearest cloud point that is not excluded,
+        among its ``k`` nearest within ``bound`` (inf where none)."""
+        if self.tree is None or len(centres) == 0:
+            return np.full(len(centres), np.inf)
+        d, idx = self.tree.query(centres, k=k, distance_upper_bound=bound)
+        ok = np.isfinite(d)
+        safe = np.minimum(idx, len(self.points) - 1)
+        if exclude_instance is not None:
+            ok &= self.instance[safe] != exclude_instance
+        if exclude_near is not None:
+            p, r = exclude_near
+            ok &= np.linalg.norm(self.points[safe] - p, axis=2) > r
+        return np.where(ok, d, np.inf).min(axis=1)
+
     def hits(
         self,
         centres: np.ndarray,
@@ -149,17 +175,10 @@ class CollisionScene:
         k: int = 32,
     ) -> np.ndarray:
         """bool (M,): a sphere holds a cloud point that is not excluded."""
-        if self.tree is None or len(centres) == 0:
-            return np.zeros(len(centres), bool)
-        d, idx = self.tree.query(centres, k=k, distance_upper_bound=float(radii.max()))
-        found = np.isfinite(d) & (d < radii[:, None])
-        safe = np.minimum(idx, len(self.points) - 1)
-        if exclude_instance is not None:
-            found &= self.instance[safe] != exclude_instance
-        if exclude_near is not None:
-            p, r = exclude_near
-            found &= np.linalg.norm(self.points[safe] - p, axis=2) > r
-        return found.any(axis=1)
+        if len(centres) == 0:
+            return np.zeros(0, bool)
+        near = self.nearest(centres, float(radii.max()), exclude_instance, exclude_near, k)
+        return near < radii
 
 
 def _self_pairs() -> tuple[np.ndarray, np.ndarray, list[str]]:
@@ -293,6 +312,68 @@ class PlanFailure:
     reason: str
     seconds: float
     details: dict = field(default_factory=dict)
+
+
+@lru_cache(maxsize=4)
+def arm_surfaces(urdf: str, spacing: float = 0.005) -> dict[str, np.ndarray]:
+    """Link -> (P, 3) points about ``spacing`` m apart on its URDF collision meshes (in its
+    frame), for the arm's links with spheres and meshes: the narrow phase of the arm's
+    collision checks (:class:`_Confirm`). Sampled once per file (seeded)."""
+    import xml.etree.ElementTree as ET
+
+    from deploy.planning.body import link_surface
+
+    root = ET.parse(urdf).getroot()
+    out = {}
+    for ln in root.iter("link"):
+        if ln.get("name") in ARM_SPHERES:
+            pts = link_surface(ln, spacing, seed=0, least=200)
+            if pts is not None:
+                out[ln.get("name")] = pts
+    return out
+
+
+def _box_gap(p: np.ndarray, boxes: np.ndarray) -> float:
+    """m from the nearest of points ``p`` (P,3) to the nearest of ``boxes`` (B,2,3)."""
+    closest = np.clip(p[:, None], boxes[:, 0], boxes[:, 1])
+    return float(np.linalg.norm(p[:, None] - closest, axis=-1).min())
+
+
+class _Confirm:
+    """The narrow phase of the arm's collision checks. The spheres (broad phase) are
+    fitted to the links' meshes within ``tol``: a sphere within its check's margin plus
+    ``tol`` of an obstacle flags its link at that sample, and the link's sampled mesh
+    surface decides. The spheres reach up to 1.5 cm past the meshes, so judged alone they
+    refuse sound paths: on 72 level-2 grasps they planned 56 where the meshes plan
+    more (``benchmarks/bench_planning.py``). A link without a mesh (the tool's cylinder)
+    is judged by its spheres."""
+
+    def __init__(self, kin, q: np.ndarray, surfaces: dict[str, np.ndarray], tol: float):
+        self.kin, self.q, self.surfaces, self.tol = kin, q, surfaces, tol
+        self._poses = None
+
+    def first(self, gap: np.ndarray, margin, test) -> int | None:
+        """The sphere index of the first hit, or None. ``gap`` (N,S): each sphere's
+        distance to the obstacle (m, minus its radius); ``margin``: the sphere check's
+        margin (scalar or (S,)); ``test``: world points (P,3) of a link's mesh -> whether
+        they hit (the mesh check, with its own margin)."""
+        margin = np.broadcast_to(np.asarray(margin, float), gap.shape[1:])
+        mesh = np.array([n in self.surfaces for n in SPHERE_LINKS])
+        flagged = gap < margin + np.where(mesh, self.tol, 0.0)
+        done = set()
+        for n, k in np.argwhere(flagged):
+            link = SPHERE_LINKS[k]
+            if not mesh[k]:
+                return int(k)
+            if (n, link) in done:
+                continue
+            done.add((n, link))
+            if self._poses is None:
+                self._poses = self.kin.link_poses(self.q)
+            m = self._poses[link][n]
+            if test(self.surfaces[link] @ m[:3, :3].T + m[:3, 3]):
+                return int(k)
+        return None
 
 
 class Planner:
@@ -551,34 +632,41 @@ class Planner:
         why = self_collision(c, r) or body_collision(self.kin, q, c, r)
         if why is not None:
             return why
+        surfaces = arm_surfaces(str(self.kin.urdf)) if self.cfg.mesh_check else {}
+        confirm = _Confirm(self.kin, q, surfaces, FETCH.sphere_tol)
+        tool = np.array([n == "gripper_link" for n in names])
         if len(self.walls):
             # the tool's spheres hold 2 mm over its radius and reach objects lying against
-            # a wall; the arm's keep the cloud's clearance
-            tool = np.array([n == "gripper_link" for n in names])
+            # a wall; the arm keeps the cloud's clearance
             margin = np.where(tool, 0.0, self.cfg.clearance)
             closest = np.clip(c[:, :, None], self.walls[:, 0], self.walls[:, 1])  # (N,S,4,3)
             gap = np.linalg.norm(c[:, :, None] - closest, axis=-1).min(axis=2) - r
-            hit = gap < margin
-            if hit.any():
-                return f"{names[np.argwhere(hit)[0][1]]} would hit the bin's wall"
-        keep = np.array(
-            [not (skip_tool and n in ("gripper_link", "wrist_roll_link")) for n in names]
-        )
-        c, r = c[:, keep], r[:, keep]
-        kept_names = [n for n, k in zip(names, keep, strict=True) if k]
-        # sphere vs the table slab (|x|, |y| < table_half, z in [-0.04, 0])
+            k = confirm.first(gap, margin, lambda p: _box_gap(p, self.walls) < self.cfg.clearance)
+            if k is not None:
+                return f"{names[k]} would hit the bin's wall"
+        skip = np.array([skip_tool and n in ("gripper_link", "wrist_roll_link") for n in names])
+        # vs the table slab (|x|, |y| < table_half, z in [-0.04, 0]); the spheres may dip
+        # 2 mm into it (the tool's reach objects lying on it), the meshes not at all
         h = self.table_half
-        lo = np.array([-h, -h, -0.04])
-        hi = np.array([h, h, 0.0])
-        closest = np.clip(c, lo, hi)
-        below = np.linalg.norm(c - closest, axis=-1) < r - 0.002
-        if below.any():
-            return f"{kept_names[np.argwhere(below)[0][1]]} would hit the table"
+        slab = np.array([[[-h, -h, -0.04], [h, h, 0.0]]])
+        gap = np.linalg.norm(c - np.clip(c, slab[0, 0], slab[0, 1]), axis=-1) - r
+        gap[:, skip] = np.inf
+        k = confirm.first(gap, -0.002, lambda p: _box_gap(p, slab) <= 0.0)
+        if k is not None:
+            return f"{names[k]} would hit the table"
         if scene is not None:
-            flat_c, flat_r = c.reshape(-1, 3), r.reshape(-1) + self.cfg.clearance
-            hit = scene.hits(flat_c, flat_r, exclude_instance, exclude_near)
-            if hit.any():
-                return f"{kept_names[np.argwhere(hit)[0][0] % len(kept_names)]} would hit the scene"
+            cl = self.cfg.clearance
+            bound = float(r.max()) + cl + FETCH.sphere_tol
+            near = scene.nearest(c.reshape(-1, 3), bound, exclude_instance, exclude_near)
+            gap = near.reshape(r.shape) - r
+            gap[:, skip] = np.inf
+            k = confirm.first(
+                gap,
+                cl,
+                lambda p: bool(np.any(scene.nearest(p, cl, exclude_instance, exclude_near) < cl)),
+            )
+            if k is not None:
+                return f"{names[k]} would hit the scene"
         return None
 
     def carried_hits(

@@ -80,6 +80,8 @@ class RobotDescription:
     tuck: tuple[float, ...]  #: arm joints folded beside the body
     #: link -> its collision spheres, each (x, y, z, radius) in the link's frame, m
     collision_spheres: dict[str, tuple[tuple[float, float, float, float], ...]]
+    #: m the links' collision meshes may lie outside their spheres (the fit's tolerance)
+    sphere_tol: float
     #: link -> how its collision mesh is placed for the arm's body check
     body_links: dict[str, BodyLink] = field(default_factory=dict)
     #: pairs of arm links two apart whose spheres are not checked against each other:
@@ -222,6 +224,7 @@ def parse_description(data: Any, source: str = "<description>") -> RobotDescript
         _number(f"{source}: start_tolerance", _section(data, "start_tolerance", source)),
         tuck,
         spheres,
+        _number(f"{source}: sphere_tol", _section(data, "sphere_tol", source)),
         body,
         tuple(pairs),
         source,

@@ -14,7 +14,7 @@ from scipy.spatial import cKDTree
 from deploy.planning.body import link_mesh, link_surface
 from deploy.planning.planner import ARM_SPHERES, PlanConfig
 from deploy.planning.spheres import fit_spheres, outside
-from deploy.robot.fetch_model import suction_fetch
+from deploy.robot.fetch_model import FETCH, suction_fetch
 from sim.errors import ConfigError
 from sim.suction.cup import load_cup
 
@@ -52,8 +52,9 @@ def test_the_described_spheres_cover_every_arm_mesh_within_the_clearance():
             continue
         pts = link_surface(link, 0.005, seed=3, least=200)
         out = outside(pts, np.array(spheres))
-        # within the 8 mm the spheres were fitted to, and so within the clearance
-        assert out.max() < 0.0095 < clearance, name
+        # within the tolerance the spheres were fitted to (8 mm; the planner's narrow
+        # phase relies on it), and so within the clearance
+        assert out.max() < FETCH.sphere_tol + 0.0015 < clearance, name
         # and no sphere is more than its 1.5 cm fit bound (plus sampling) past the surface
         # nearest its centre
         d, _ = cKDTree(pts).query(np.array(spheres)[:, :3])
@@ -87,3 +88,68 @@ def test_links_whose_spheres_meet_but_meshes_cannot_are_not_a_self_collision():
         assert d.min() > 0.01  # their meshes are a centimetre apart or more
         why = self_collision(c[k : k + 1], r[k : k + 1])
         assert why is None or "wrist_roll_link" not in why or "forearm" not in why
+
+
+def _still(q):
+    from deploy.types import JointTrajectory
+
+    return JointTrajectory(
+        joint_names=list(FETCH.arm_joints),
+        times=np.array([0.0, 0.1]),
+        positions=np.stack([q, q]),
+        velocities=np.zeros((2, 8)),
+        accelerations=np.zeros((2, 8)),
+    )
+
+
+def test_the_meshes_decide_where_a_sphere_comes_near_the_cloud():
+    """A point the forearm's spheres come within the clearance of, but its mesh does not,
+    is no collision; a point within the clearance of the mesh where it bulges out of its
+    spheres is one, though the spheres alone pass it."""
+    from dataclasses import replace
+
+    from deploy.planning.planner import CollisionScene, PlanConfig, arm_surfaces, make_planner
+    from deploy.robot.workspace import load_workspace
+
+    ws = replace(load_workspace(), bin=())
+    planner = make_planner(ws, load_cup())
+    spheres_only = make_planner(ws, load_cup(), replace(PlanConfig(), mesh_check=False))
+    kin, q = planner.kin, np.array(ws.home, float)
+    link = "forearm_roll_link"
+    m = kin.link_poses(q[None])[link][0]
+    surf = arm_surfaces(str(kin.urdf))[link] @ m[:3, :3].T + m[:3, 3]
+    sph = np.array(ARM_SPHERES[link])
+    c = sph[:, :3] @ m[:3, :3].T + m[:3, 3]
+    tree = cKDTree(surf)
+    # on the union of the link's spheres, the point furthest from its mesh
+    u = np.random.default_rng(0).normal(size=(4000, 3))
+    u /= np.linalg.norm(u, axis=1, keepdims=True)
+    on = (c[:, None] + u[None] * sph[:, None, 3:]).reshape(-1, 3)
+    normal = np.repeat(u[None], len(sph), axis=0).reshape(-1, 3)
+    keep = outside(on, np.c_[c, sph[:, 3]]) > -1e-9
+    on, normal = on[keep], normal[keep]
+    far = int(np.argmax(tree.query(on)[0]))
+    assert tree.query(on[far])[0] > 0.012  # the sphere reaches >1.2 cm past the mesh there
+    point = on[far] + 0.003 * normal[far]  # 3 mm off the sphere
+    scene = CollisionScene(point[None])
+    assert "would hit the scene" in (spheres_only.collides(_still(q), scene) or "")
+    assert planner.collides(_still(q), scene) is None
+    # where the mesh lies furthest outside the spheres, a point 4 mm off the mesh
+    world = np.array([s for ln in ARM_SPHERES for s in ARM_SPHERES[ln]])
+    allc = kin.link_poses(q[None])
+    cs = np.concatenate(
+        [
+            np.array(ARM_SPHERES[ln])[:, :3] @ allc[ln][0, :3, :3].T + allc[ln][0, :3, 3]
+            for ln in ARM_SPHERES
+        ]
+    )
+    out = outside(surf, np.c_[cs, world[:, 3]])
+    k = int(np.argmax(out))
+    assert out[k] > 0.004
+    centre = c[np.argmin(np.linalg.norm(c - surf[k], axis=1))]
+    away = (surf[k] - centre) / np.linalg.norm(surf[k] - centre)
+    point = surf[k] + 0.006 * away
+    scene = CollisionScene(point[None])
+    assert tree.query(point)[0] < PlanConfig().clearance
+    assert spheres_only.collides(_still(q), scene) is None
+    assert "forearm_roll_link would hit the scene" in (planner.collides(_still(q), scene) or "")
