@@ -236,6 +236,13 @@ def body_collision(kin, q: np.ndarray, c: np.ndarray, r: np.ndarray) -> str | No
     return f"{SPHERE_LINKS[k]} would hit the robot's {part[n, k]} (self-collision)"
 
 
+def at_rest(q: np.ndarray, names) -> JointTrajectory:
+    """The one-sample trajectory of the joints ``names`` held at ``q``: a configuration
+    for the trajectory checks."""
+    q = np.asarray(q, float)
+    return JointTrajectory(list(names), np.zeros(1), q[None], *np.zeros((2, 1, len(q))))
+
+
 def spaced(moved: np.ndarray, step: float) -> np.ndarray:
     """Indices of samples no more than about ``step`` apart, given how far each sample moved
     from the one before (``moved[0]`` = 0): the first, the last, and each where the
@@ -446,19 +453,21 @@ class Planner:
         local: bool = False,
         free: bool = False,
         fixed: dict[int, float] | None = None,
+        scene: CollisionScene | None = None,
     ) -> np.ndarray | None:
         """IK from the given seeds first; ``local``: only from them (stay on their branch,
         as a straight segment must). ``free``: the solution must not put the arm into
-        itself or the robot's body; where the first one does, the seeds that converged
-        are dropped and the rest solved again (up to :attr:`free_tries` times): the
-        solution nearest the rest pose holds the upper arm beside the head. ``fixed``:
-        joints held (:meth:`FetchKinematics.ik`)."""
+        itself, the robot's body, the table or the bin's walls (nor into ``scene``, where
+        given); where the first one does, the seeds that converged are dropped and the
+        rest solved again (up to :attr:`free_tries` times): the solution nearest the rest
+        pose holds the upper arm beside the head. ``fixed``: joints held
+        (:meth:`FetchKinematics.ik`)."""
         t = time.perf_counter()
         seeds = np.array(first, float).reshape(-1, 8) if local else self.seeds(*first)
         q = None
         for _ in range(self.free_tries if free else 1):
             r = self.kin.ik(position, approach, seeds, fixed=fixed)
-            if r.q is None or not free or self.config_free(r.q):
+            if r.q is None or not free or self.config_free(r.q, scene):
                 q = r.q
                 break
             seeds = np.delete(seeds, list(r.converged), axis=0)
@@ -472,10 +481,13 @@ class Planner:
     #: IK attempts of a ``free`` :meth:`solve`
     free_tries = 3
 
-    def config_free(self, q: np.ndarray) -> bool:
-        """The arm at ``q`` (8,) clears itself and the robot's body."""
-        c, r = self.sphere_centres(np.asarray(q, float)[None])
-        return self_collision(c, r) is None and body_collision(self.kin, q[None], c, r) is None
+    def config_free(self, q: np.ndarray, scene: CollisionScene | None = None) -> bool:
+        """The arm at ``q`` (8,) clears itself, the robot's body, the table and the bin's
+        walls, and ``scene`` where given (:meth:`collides` at one configuration). A
+        pre-grasp that put the wrist within the clearance of the bin's wall ended three of
+        six level-2 bins ("transit: wrist_flex_link would hit the bin's wall", twin,
+        2026-12-25) while other branches of the arm reach the same pre-grasp."""
+        return self.collides(at_rest(q, self.limits.names), scene) is None
 
     def segment(self, q0: np.ndarray, q1: np.ndarray, scale: float = 1.0) -> JointTrajectory:
         """Jerk-limited time-optimal rest-to-rest motion q0 -> q1 (ruckig), sampled at dt."""
@@ -759,9 +771,9 @@ class Planner:
             for back in (cfg.pregrasp, cfg.pregrasp_near):
                 p_pre = p - back * a
                 if seed is None:
-                    q_pre = self.solve(p_pre, a, q_now, q_home, free=True)
+                    q_pre = self.solve(p_pre, a, q_now, q_home, free=True, scene=scene)
                 else:
-                    q_pre = self.solve(p_pre, a, seed, local=True, free=True)
+                    q_pre = self.solve(p_pre, a, seed, local=True, free=True, scene=scene)
                 if q_pre is not None:
                     break
             if q_pre is None or any(np.abs(q_pre - t).max() < 0.1 for t in tried):

@@ -91,15 +91,9 @@ def test_links_whose_spheres_meet_but_meshes_cannot_are_not_a_self_collision():
 
 
 def _still(q):
-    from deploy.types import JointTrajectory
+    from deploy.planning.planner import at_rest
 
-    return JointTrajectory(
-        joint_names=list(FETCH.arm_joints),
-        times=np.array([0.0, 0.1]),
-        positions=np.stack([q, q]),
-        velocities=np.zeros((2, 8)),
-        accelerations=np.zeros((2, 8)),
-    )
+    return at_rest(q, FETCH.arm_joints)
 
 
 def test_the_meshes_decide_where_a_sphere_comes_near_the_cloud():

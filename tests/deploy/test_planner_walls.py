@@ -8,7 +8,7 @@ from dataclasses import replace
 
 import numpy as np
 
-from deploy.planning.planner import PickPlan, PlanFailure, bin_walls, make_planner
+from deploy.planning.planner import PickPlan, PlanFailure, at_rest, bin_walls, make_planner
 from deploy.robot.workspace import load_workspace
 from sim.grasp import frame_from_approach
 from sim.suction.cup import CupSpec
@@ -56,3 +56,26 @@ def test_the_tool_is_kept_off_a_wall_the_cloud_does_not_show():
     # tight against the wall, straight down, the tool would scrape it
     fail = _plan(with_bin, np.array([-0.05, -0.185, 0.03]), _tilted(0.0, 0.0))
     assert isinstance(fail, PlanFailure) and "bin's wall" in fail.reason, fail
+
+
+def test_a_pre_grasp_whose_first_solution_puts_the_elbow_at_the_wall_is_solved_clear_of_it():
+    """Three of six level-2 bins ended on "transit: wrist_flex_link would hit the bin's
+    wall": the pre-grasp's first IK solution held the arm at the wall where other branches
+    of the arm reach the same pre-grasp."""
+    ws = replace(load_workspace(), bin=BIN)
+    planner = make_planner(ws, CupSpec())
+    home = np.array(ws.home)
+    p, a = np.array([0.038, -0.164, 0.154]), _tilted(46.8, 294.0)
+    first = planner.kin.ik(p, a, planner.seeds(home, home))
+    assert first.q is not None
+    one = planner.kin.fk(first.q)
+    assert np.allclose(one[:3, 3], p, atol=2e-3)
+    # the nearest solution: the elbow at the wall
+    assert "elbow_flex_link would hit the bin's wall" in (
+        planner.collides(at_rest(first.q, planner.limits.names), None) or ""
+    )
+    planner.fresh()
+    q = planner.solve(p, a, home, home, free=True)
+    assert q is not None and planner.config_free(q)
+    tip = planner.kin.fk(q)
+    assert np.allclose(tip[:3, 3], p, atol=2e-3) and tip[:3, 0] @ a > np.cos(np.radians(2))
