@@ -407,6 +407,8 @@ class Planner:
         # on what was planned before (a shared planner once planned 37 of 43 targets, a
         # fresh one per target 39)
         self._good: list[np.ndarray] = []
+        #: why the last ``free`` solution a solve refused collides (None: none refused)
+        self._refused: str | None = None
         self._ik_s = self._ruckig_s = 0.0  # time spent in IK and in ruckig, for PickPlan
         self._home = np.asarray(workspace.home, float) if workspace.home else None
         self._hubs: list[np.ndarray] | None = None  # solved on first use, from the config only
@@ -418,6 +420,7 @@ class Planner:
         """Forget the solutions of earlier plans: call at the start of every plan made of
         several :meth:`solve` calls (:meth:`plan_pick` does)."""
         self._good.clear()
+        self._refused = None
 
     def hub_configs(self) -> list[np.ndarray]:
         """Joint positions of the :attr:`PlanConfig.hubs` the arm can reach, free of the
@@ -467,9 +470,13 @@ class Planner:
         q = None
         for _ in range(self.free_tries if free else 1):
             r = self.kin.ik(position, approach, seeds, fixed=fixed)
-            if r.q is None or not free or self.config_free(r.q, scene):
+            why = None
+            if r.q is not None and free:
+                why = self.collides(at_rest(r.q, self.limits.names), scene)
+            if why is None:
                 q = r.q
                 break
+            self._refused = why
             seeds = np.delete(seeds, list(r.converged), axis=0)
             if not len(seeds):
                 break
@@ -787,7 +794,12 @@ class Planner:
                 return res
             first_failure = first_failure or res
         if first_failure is None:
-            return PlanFailure("pre-grasp unreachable (no IK solution)", time.perf_counter() - t0)
+            why = (
+                "pre-grasp unreachable (no IK solution)"
+                if self._refused is None
+                else f"pre-grasp: each arm solution found collides ({self._refused})"
+            )
+            return PlanFailure(why, time.perf_counter() - t0)
         first_failure.seconds = time.perf_counter() - t0
         return first_failure
 
