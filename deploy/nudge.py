@@ -103,7 +103,14 @@ REACH_FAILURES = (
 
 
 def out_of_reach(reason: str) -> bool:
-    """Whether a plan failure's ``reason`` says the object lies out of the arm's reach."""
+    """Whether a plan failure's ``reason`` says the object lies out of the arm's reach. A
+    pre-grasp each of whose arm solutions would hit the table, the bin's wall or the robot
+    is out of reach where it lies (pushed toward the centre, it comes into reach); one
+    whose solutions hit the scene has the pile in the way."""
+    from deploy.planning.planner import PREGRASP_CLASH
+
+    if PREGRASP_CLASH in reason:
+        return "would hit the scene" not in reason.split(PREGRASP_CLASH, 1)[1]
     return any(r in reason for r in REACH_FAILURES)
 
 

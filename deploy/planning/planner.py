@@ -236,6 +236,11 @@ def body_collision(kin, q: np.ndarray, c: np.ndarray, r: np.ndarray) -> str | No
     return f"{SPHERE_LINKS[k]} would hit the robot's {part[n, k]} (self-collision)"
 
 
+#: the start of a plan failure's reason where IK reached the pre-grasp but each solution
+#: found put the arm into something (named after it in brackets)
+PREGRASP_CLASH = "pre-grasp: each arm solution found collides"
+
+
 def at_rest(q: np.ndarray, names) -> JointTrajectory:
     """The one-sample trajectory of the joints ``names`` held at ``q``: a configuration
     for the trajectory checks."""
@@ -797,7 +802,7 @@ class Planner:
             why = (
                 "pre-grasp unreachable (no IK solution)"
                 if self._refused is None
-                else f"pre-grasp: each arm solution found collides ({self._refused})"
+                else f"{PREGRASP_CLASH} ({self._refused})"
             )
             return PlanFailure(why, time.perf_counter() - t0)
         first_failure.seconds = time.perf_counter() - t0

@@ -104,6 +104,10 @@ def test_plan_failures_of_reach_are_told_from_those_of_the_pile():
     from deploy.nudge import out_of_reach
 
     assert out_of_reach("pre-grasp unreachable (no IK solution)")
+    clash = "pre-grasp: each arm solution found collides"
+    assert out_of_reach(f"{clash} (elbow_flex_link would hit the bin's wall)")
+    assert out_of_reach(f"{clash} (wrist_flex_link would hit the table)")
+    assert not out_of_reach(f"{clash} (forearm_roll_link would hit the scene)")
     assert out_of_reach("straight lift unreachable")
     assert out_of_reach(
         "transit: forearm_roll_link would hit the robot's torso_lift_link (self-collision)"
@@ -208,7 +212,9 @@ def test_a_cone_out_of_the_arms_reach_is_pushed_toward_the_centre_then_picked():
         # out of reach as the planner says it (an IK target unreachable or, since the
         # phase-synchronised planning of 2026-12-25, the transit folding the arm into the
         # torso on the way there)
-        assert push["out_of_reach"] and out_of_reach(res.nudges[0].details["stuck"])
+        assert push["out_of_reach"] and out_of_reach(res.nudges[0].details["stuck"]), res.nudges[
+            0
+        ].details
         d, c = np.array(push["direction"]), np.array(push["centre"][:2])
         assert d @ (-c / np.linalg.norm(c)) > np.cos(np.radians(NudgeConfig().reach_cone_deg))
         assert (np.array(push["end"][:2]) - c) @ d == pytest.approx(NudgeConfig().reach_beyond)
