@@ -25,8 +25,8 @@ from sim.errors import ConfigError
 
 def fit_spheres(
     mesh,
-    tol: float = 0.004,
-    overshoot: float = 0.01,
+    tol: float = 0.008,
+    overshoot: float = 0.015,
     min_radius: float = 0.025,
     grid: float = 0.005,
     spacing: float = 0.003,
